@@ -111,15 +111,23 @@ def build_event_graph(model: StateModel, inputs: FilterInputs, initial_states: n
 
 def gauss_newton(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, max_iterations: int = 10,
                  tolerance: float = 1e-10) -> tuple[gtsam.Values, int]:
-    """Gauss-Newton by hand: linearise, solve (sequential elimination), retract; returns (values, iterations)."""
+    """Gauss-Newton by hand: linearise, solve (sequential elimination), retract; returns (values, iterations).
+
+    Stops when the error falls by no more than ``tolerance`` (relative): at convergence it
+    jitters by ~1e-9 relative (the solve's rounding on a system of condition ~1e13), so a
+    step that does not lower it is rounding, and the values before it are kept.
+    """
     error = graph.error(values)
     for iteration in range(1, max_iterations + 1):
         # QR, not Cholesky: whitened by Q(Δt) of sub-millisecond steps the system's condition is
         # ~1e13, and normal equations would square it
         delta = eliminate_in_time_order(graph, values).optimize()
-        values = values.retract(delta)
-        new_error = graph.error(values)
-        if abs(error - new_error) <= tolerance * max(error, 1.0):
+        new_values = values.retract(delta)
+        new_error = graph.error(new_values)
+        if new_error > error:
+            return values, iteration
+        values = new_values
+        if error - new_error <= tolerance * max(error, 1.0):
             return values, iteration
         error = new_error
     return values, max_iterations

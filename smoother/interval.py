@@ -2,12 +2,18 @@
 each pair of neighbours joined by one exact linear "accelerometer interval" factor.
 
 Between two anchors the process model and every accelerometer sample are linear-Gaussian, so the
-intermediate 1 kHz states can be eliminated exactly: the chain a → s_1 → … → s_M → b of process
-factors x_{i+1} - Φ x_i ~ N(0, Q) and accelerometer factors on each s_i (eq. 15) is built as a
-small linear graph and s_1..s_M eliminated by GTSAM (QR), leaving one Gaussian factor on (a, b)
-and the Bayes net p(s_1..s_M | b) that gives the 1 kHz states back once (a, b) are solved
-(DESIGN.md: keep the high-rate factors out of Python inside the solver; only the GNSS factors
-at 20 Hz remain custom).
+intermediate 1 kHz states can be eliminated exactly, leaving one Gaussian factor on (a, b) and,
+for later, the conditionals that give the 1 kHz states back once (a, b) are solved (DESIGN.md:
+keep the high-rate factors out of Python inside the solver; only the GNSS factors at 20 Hz remain
+custom). Two ways to eliminate, which tests hold equal:
+
+- ``"compiled"`` (the default): ``interval_kernels``, a filter conditioned on a per interval in
+  numba, writing the factor as a ``JacobianFactor`` on (A(j), A(j+1)); no per-sample GTSAM object;
+- ``"gtsam"`` (the reference): each interval's chain of ``JacobianFactor``s built and its samples
+  eliminated by GTSAM with QR (``eliminatePartialSequential``), keeping the Bayes nets.
+
+A GNSS-only run (no accelerometer) is the same graph with every interval empty: the factor is the
+process model across the epoch gap.
 """
 
 from __future__ import annotations
@@ -23,41 +29,49 @@ from phasefusion.measurements import ACCEL_H
 from phasefusion.model import N_STATES, StateModel
 
 from .factors import PhaseMeasurement, double_difference_factor, single_difference_factor
+from .interval_kernels import interval_factors
+from .interval_layout import IntervalAlgebra, IntervalLayout, interval_algebra, interval_layout
 
 A = gtsam.symbol_shorthand.A  # anchors
-S = gtsam.symbol_shorthand.S  # eliminated accelerometer-rate states
-SAME_TIME_S = 1e-9
+S = gtsam.symbol_shorthand.S  # eliminated accelerometer-rate states (reference elimination only)
+ELIMINATIONS = ("compiled", "gtsam")
+
+
+@dataclass
+class IntervalGraph:
+    """The anchor graph and how to recover each interval's eliminated states.
+
+    Attributes:
+        graph: nonlinear graph on the anchors A(j); initial: their initial values.
+        anchor_times: (J,) anchor times; layout: which samples lie in which interval, and each
+            anchor's own sample (``layout.anchor_sample``, -1 for none).
+        algebra: the compiled elimination's inputs (its recovery reruns it), or None.
+        intervals: with the reference elimination, per interval j (between A(j) and A(j+1)) the
+            Bayes net of its eliminated states, their keys S(...), times and sample indices.
+    """
+
+    graph: gtsam.NonlinearFactorGraph
+    initial: gtsam.Values
+    anchor_times: np.ndarray
+    layout: IntervalLayout
+    algebra: IntervalAlgebra | None = None
+    intervals: list = field(default_factory=list)
+
+    @property
+    def anchor_accel(self) -> np.ndarray:
+        return self.layout.anchor_sample
 
 
 def _whitened(cov):
     return np.linalg.inv(np.linalg.cholesky(cov))
 
 
-_WHITENED_CACHE: dict = {}
-
-
-def _whitened_process(model, dt):
-    """(-W Φ, W) of the process factor over dt, cached: the 1 ms step repeats 900 000 times.
-
-    Keyed on the exact dt: sample times as float64 GPS seconds take only a handful of distinct
-    steps near 1 ms (their 0.24 µs grid), while rounding would change Q's Δt⁵ term by 1e-6.
-    """
-    key = (model, float(dt))
-    if key not in _WHITENED_CACHE:
-        if len(_WHITENED_CACHE) > 4096:
-            _WHITENED_CACHE.clear()
-        Phi, Q = model.discretize(max(float(dt), 0.0))
-        if not np.any(np.diag(Q) > 0):
-            Q = 1e-18 * np.eye(N_STATES)  # the same instant: equal states
-        W = _whitened(Q)
-        _WHITENED_CACHE[key] = (-W @ Phi, W)
-    return _WHITENED_CACHE[key]
-
-
-def _process(model, key_from, key_to, dt):
-    A_from, A_to = _whitened_process(model, dt)
-    return gtsam.JacobianFactor(key_from, A_from, key_to, A_to, np.zeros(N_STATES),
-                                gtsam.noiseModel.Unit.Create(N_STATES))
+def _container(factor: gtsam.JacobianFactor, keys) -> gtsam.LinearContainerFactor:
+    """A linear factor held in the nonlinear graph, linearised about zero (it is linear in x itself)."""
+    zero = gtsam.Values()
+    for key in keys:
+        zero.insert(key, np.zeros(N_STATES))
+    return gtsam.LinearContainerFactor(factor, zero)
 
 
 def _accel(model, key, z):
@@ -65,86 +79,86 @@ def _accel(model, key, z):
     return gtsam.JacobianFactor(key, W @ ACCEL_H, W @ z, gtsam.noiseModel.Unit.Create(2))
 
 
-@dataclass
-class IntervalGraph:
-    """The anchor graph and, per interval, how to recover its eliminated states.
-
-    Attributes:
-        graph: nonlinear graph on the anchors A(j); initial: their initial values.
-        anchor_times: (J,) anchor times; interval_bayes_nets: per interval j (between A(j) and
-            A(j+1)) the Bayes net of its eliminated states and their keys S(...) and times.
-        anchor_accel: per anchor, the accelerometer sample index attached to it (or -1).
-    """
-
-    graph: gtsam.NonlinearFactorGraph
-    initial: gtsam.Values
-    anchor_times: np.ndarray
-    intervals: list = field(default_factory=list)
-    anchor_accel: np.ndarray = None
-
-
 def build_interval_graph(model: StateModel, inputs: FilterInputs, anchor_initial: np.ndarray | None = None,
-                         differences: str = "single") -> IntervalGraph:
-    """Anchors at the first sample, every GNSS epoch and the last sample; one interval factor each."""
-    t_acc = inputs.accel_t_rel_s
-    gnss_t = np.array([g.t_rel_s for g in inputs.gnss])
-    anchors = np.unique(np.concatenate([[min(t_acc[0], gnss_t[0])], gnss_t, [max(t_acc[-1], gnss_t[-1])]]))
+                         differences: str = "single", elimination: str = "compiled",
+                         layout: IntervalLayout | None = None) -> IntervalGraph:
+    """Anchors at the first sample, every GNSS epoch and the last sample; one interval factor each.
+
+    Args:
+        anchor_initial: (J, 12) initial anchor values (also where the GNSS noise is set); None:
+            the prior mean everywhere.
+        differences: "single" or "double" phase differences per epoch.
+        elimination: "compiled" or "gtsam" (the reference, slow: GTSAM objects per sample).
+        layout: ``interval_layout(inputs)`` when already at hand.
+    """
+    if elimination not in ELIMINATIONS:
+        raise ValueError(f"elimination must be one of {ELIMINATIONS}, not {elimination!r}")
+    layout = interval_layout(inputs) if layout is None else layout
+    anchors = layout.anchor_times
     x0, P0 = initial_state(model, inputs, anchors[0])
+    x_init = np.tile(x0, (anchors.size, 1)) if anchor_initial is None else np.asarray(anchor_initial, float)
     graph = gtsam.NonlinearFactorGraph()
     initial = gtsam.Values()
     graph.add(gtsam.PriorFactorVector(A(0), x0, gtsam.noiseModel.Gaussian.Covariance(P0)))
-    anchor_accel = np.full(anchors.size, -1)
-    at_anchor = np.searchsorted(anchors, t_acc)
-    exact = (at_anchor < anchors.size) & (np.abs(anchors[np.minimum(at_anchor, anchors.size - 1)] - t_acc) < SAME_TIME_S)
-    gnss_of = {float(t): j for j, t in enumerate(gnss_t)}
-    intervals = []
-    s_count = 0
+    make = single_difference_factor if differences == "single" else double_difference_factor
+    gnss_of = {float(g.t_rel_s): g for g in inputs.gnss}
+    algebra, intervals = None, []
+    if elimination == "compiled":
+        algebra = interval_algebra(model, inputs, layout)
+        Aa, Ab, rhs = interval_factors(*algebra.kernel_arguments())
+    else:
+        intervals = [_gtsam_interval(model, inputs, layout, j) for j in range(anchors.size - 1)]
+    unit = gtsam.noiseModel.Unit.Create(rhs.shape[1] if algebra is not None else N_STATES)
     for j, t in enumerate(anchors):
-        initial.insert(A(j), x0 if anchor_initial is None else np.asarray(anchor_initial[j], float))
-        hits = np.flatnonzero(exact & (at_anchor == j))
-        zero = gtsam.Values()
-        zero.insert(A(j), np.zeros(N_STATES))
-        if hits.size:
-            anchor_accel[j] = hits[0]
-            graph.add(gtsam.LinearContainerFactor(_accel(model, A(j), inputs.accel_enu_mps2[hits[0]]), zero))
-        if float(t) in gnss_of:
-            epoch = inputs.gnss[gnss_of[float(t)]]
-            make = single_difference_factor if differences == "single" else double_difference_factor
-            x_lin = x0 if anchor_initial is None else np.asarray(anchor_initial[j], float)
-            graph.add(make(A(j), model, PhaseMeasurement(epoch.sat_ref_enu_m, epoch.sat_rov_enu_m, epoch.z_m), x_lin))
+        initial.insert(A(j), x_init[j])
+        if layout.anchor_sample[j] >= 0:
+            graph.add(_container(_accel(model, A(j), inputs.accel_enu_mps2[layout.anchor_sample[j]]), [A(j)]))
+        epoch = gnss_of.get(float(t))
+        if epoch is not None:
+            graph.add(make(A(j), model, PhaseMeasurement(epoch.sat_ref_enu_m, epoch.sat_rov_enu_m, epoch.z_m), x_init[j]))
         if j == 0:
             continue
-        inside = np.flatnonzero((t_acc > anchors[j - 1]) & (t_acc < t) & ~exact)
-        keys = [S(s_count + i) for i in range(inside.size)]
-        s_count += inside.size
-        linear = gtsam.GaussianFactorGraph()
-        chain = [A(j - 1)] + keys + [A(j)]
-        times = np.concatenate([[anchors[j - 1]], t_acc[inside], [t]])
-        for i in range(len(chain) - 1):
-            linear.add(_process(model, chain[i], chain[i + 1], times[i + 1] - times[i]))
-        for key, index in zip(keys, inside):
-            linear.add(_accel(model, key, inputs.accel_enu_mps2[index]))
-        ordering = gtsam.Ordering()
-        for key in keys:
-            ordering.push_back(key)
-        if keys:
-            bayes_net, remaining = linear.eliminatePartialSequential(ordering, gtsam.EliminateQR)
+        if algebra is not None:
+            factor = gtsam.JacobianFactor(A(j - 1), Aa[j - 1], A(j), Ab[j - 1], rhs[j - 1], unit)
         else:
-            bayes_net, remaining = None, linear
-        factor = gtsam.JacobianFactor(remaining)
-        zero = gtsam.Values()
-        zero.insert(A(j - 1), np.zeros(N_STATES))
-        zero.insert(A(j), np.zeros(N_STATES))
-        graph.add(gtsam.LinearContainerFactor(factor, zero))
-        intervals.append((bayes_net, keys, t_acc[inside], inside))
-    return IntervalGraph(graph, initial, anchors, intervals, anchor_accel)
+            factor = intervals[j - 1][4]
+        graph.add(_container(factor, [A(j - 1), A(j)]))
+    return IntervalGraph(graph, initial, anchors, layout, algebra, [iv[:4] for iv in intervals])
+
+
+def _gtsam_interval(model, inputs, layout, j):
+    """The reference elimination of interval j: its chain of factors, the samples eliminated by GTSAM (QR).
+
+    Returns (bayes_net or None, keys, times, sample indices, factor on (A(j), A(j+1))).
+    """
+    begin, count = layout.first[j], layout.count[j]
+    inside = np.arange(begin, begin + count)
+    keys = [S(int(i)) for i in inside]
+    chain = [A(j)] + keys + [A(j + 1)]
+    times = np.concatenate([[layout.anchor_times[j]], inputs.accel_t_rel_s[inside] if count else [],
+                            [layout.anchor_times[j + 1]]])
+    linear = gtsam.GaussianFactorGraph()
+    for i in range(len(chain) - 1):
+        Phi, Q = model.discretize(times[i + 1] - times[i])
+        W = _whitened(Q)
+        linear.add(gtsam.JacobianFactor(chain[i], -W @ Phi, chain[i + 1], W, np.zeros(N_STATES),
+                                        gtsam.noiseModel.Unit.Create(N_STATES)))
+    for key, index in zip(keys, inside):
+        linear.add(_accel(model, key, inputs.accel_enu_mps2[index]))
+    if not keys:
+        return None, keys, times[1:-1], inside, gtsam.JacobianFactor(linear)
+    ordering = gtsam.Ordering()
+    for key in keys:
+        ordering.push_back(key)
+    bayes_net, remaining = linear.eliminatePartialSequential(ordering, gtsam.EliminateQR)
+    return bayes_net, keys, times[1:-1], inside, gtsam.JacobianFactor(remaining)
 
 
 def recover_interval(bayes_net, keys, key_a, key_b, x_a, x_b, C_joint):
-    """The eliminated states of one interval: means (M, 12) and covariances (M, 12, 12).
+    """The reference recovery of one interval's states: means (M, 12) and covariances (M, 12, 12).
 
     Args:
-        bayes_net: p(s_1 … s_M | a, b) from ``build_interval_graph`` (elimination order s_1..s_M).
+        bayes_net: p(s_1 … s_M | a, b) from the reference elimination (order s_1..s_M).
         x_a, x_b: the solved anchors; C_joint: (24, 24) their joint covariance [[Σ_a, Σ_ab], [Σ_ba, Σ_b]].
     Each conditional reads R s_i + S_a a + S_n s_{i+1} = d (s_{M+1} = b), so backwards from b,
     carrying the joint covariance of (s_{i+1}, a):

@@ -1,0 +1,356 @@
+"""The exact algebra of the accelerometer intervals, compiled: each interval's factor on its two
+anchors, and every eliminated 1 kHz state's mean and covariance given the anchors' joint marginal.
+
+Between anchors a (time t_a) and b the chain a → s_1 → … → s_M → b carries process factors
+s_{i+1} - Φ_i s_i ~ N(0, Q_i) (eq. 9-16) and whitened accelerometer rows h s_i = z_i + v, v ~ N(0, 1)
+(eq. 1, 15). With a held as a parameter, a Kalman filter over s_1..s_M started at s_0 = a exactly
+(P_0 = 0) keeps the filtered state affine in a:
+
+    s_i | a, z_1..i ~ N(m_i + K_i a, P_i),   m⁻ = Φ m,  K⁻ = Φ K,  P⁻ = Φ P Φᵀ + Q       (eq. 18)
+    ν = z - h m⁻,  S = h P⁻ hᵀ + 1,  k = P⁻ hᵀ / S:  m = m⁻ + k ν,  K = K⁻ - k h K⁻,  P = P⁻ - k S kᵀ
+
+and −log p(z_1..M, b | a) is exactly the interval factor (the chain's conditionals are its factors):
+per accelerometer row the innovation (h K⁻ a - ν)/√S, folded by Givens rotations into an upper
+triangle on a, and for b the prediction L⁻¹(b - K⁻ a - m⁻) with L Lᵀ = Φ P_M Φᵀ + Q. No inversion
+of Q(1 ms) is ever needed, so no normal equations square the system's ~1e13 condition.
+
+Recovery is the RTS step conditioned on a (Rauch, Tung & Striebel 1965): with J_i = P_i Φᵀ (P⁻_{i+1})⁻¹,
+G_i = I - J_i Φ, each s_i = A_i a + B_i b + c_i + n_i (n_i independent of a, b; s_{M+1} = b):
+
+    A_i = G_i K_i + J_i A_{i+1},  B_i = J_i B_{i+1},  c_i = G_i m_i + J_i c_{i+1},
+    Ω_i = G_i P_i G_iᵀ + J_i (Q + Ω_{i+1}) J_iᵀ        (Joseph form: symmetric, never negative)
+
+so mean_i = A_i x_a + B_i x_b + c_i and Cov_i = [A_i B_i] C [A_i B_i]ᵀ + Ω_i for the anchors' joint C.
+
+The state splits into groups no factor couples (by the model: E axis with a_lf_e, N with a_lf_n,
+U, τ; found from the sparsity in ``interval_layout``), so each group's chain is run alone at its
+own small size n_g (arrays padded to the largest; loops run over the n_g real states only). The
+kernels allocate nothing per sample: every helper writes into a workspace made once per call.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+N_STATE = 12
+
+
+@njit(cache=True)
+def _mul(A, B, out, n):
+    """out = A B over the leading n × n; out must not alias A or B."""
+    for i in range(n):
+        for j in range(n):
+            acc = 0.0
+            for k in range(n):
+                acc += A[i, k] * B[k, j]
+            out[i, j] = acc
+
+
+@njit(cache=True)
+def _mul_t(A, B, out, n):
+    """out = A Bᵀ over the leading n × n."""
+    for i in range(n):
+        for j in range(n):
+            acc = 0.0
+            for k in range(n):
+                acc += A[i, k] * B[j, k]
+            out[i, j] = acc
+
+
+@njit(cache=True)
+def _predict(Phi, Q, m, K, P, tmp, m_new, K_new, P_new, n):
+    """m⁻ = Φ m, K⁻ = Φ K, P⁻ = Φ P Φᵀ + Q into the *_new buffers (eq. 18)."""
+    for i in range(n):
+        acc = 0.0
+        for k in range(n):
+            acc += Phi[i, k] * m[k]
+        m_new[i] = acc
+    _mul(Phi, K, K_new, n)
+    _mul(Phi, P, tmp, n)
+    _mul_t(tmp, Phi, P_new, n)
+    for i in range(n):
+        for j in range(n):
+            P_new[i, j] += Q[i, j]
+
+
+@njit(cache=True)
+def _givens_fold(R, r, w, beta, n):
+    """Fold one row (w, beta) of a least-squares system into its upper triangle (R, r); w is consumed."""
+    for k in range(n):
+        if w[k] == 0.0:
+            continue
+        rho = np.hypot(R[k, k], w[k])
+        c, s = R[k, k] / rho, w[k] / rho
+        for j in range(k, n):
+            R_kj = R[k, j]
+            R[k, j] = c * R_kj + s * w[j]
+            w[j] = -s * R_kj + c * w[j]
+        r_k = r[k]
+        r[k] = c * r_k + s * beta
+        beta = -s * r_k + c * beta
+
+
+@njit(cache=True)
+def _accel_update(H, rows, z, m, K, P, fold, Ra, ra, hP, hK, w, n):
+    """Sequential unit-variance updates with the group's whitened accelerometer rows (eq. 15);
+    with ``fold`` each innovation row on a, (h K⁻ a - ν)/√S, goes into (Ra, ra)."""
+    for q in rows:
+        if q < 0:
+            continue
+        h = H[q]
+        S = 1.0
+        nu = z[q]
+        for j in range(n):
+            acc_p = 0.0
+            acc_k = 0.0
+            for k in range(n):
+                acc_p += h[k] * P[k, j]
+                acc_k += h[k] * K[k, j]
+            hP[j] = acc_p
+            hK[j] = acc_k
+            S += acc_p * h[j]
+            nu -= h[j] * m[j]
+        if fold:
+            sq = np.sqrt(S)
+            for j in range(n):
+                w[j] = hK[j] / sq
+            _givens_fold(Ra, ra, w, nu / sq, n)
+        for i in range(n):
+            k_i = hP[i] / S
+            m[i] += k_i * nu
+            for j in range(n):
+                K[i, j] -= k_i * hK[j]
+                P[i, j] -= hP[i] * hP[j] / S  # P⁻ - k S kᵀ
+
+
+@njit(cache=True)
+def _cholesky_lower(P, L, n):
+    for j in range(n):
+        d = P[j, j]
+        for k in range(j):
+            d -= L[j, k] * L[j, k]
+        if not d > 0.0:
+            raise FloatingPointError("interval covariance not positive definite")
+        L[j, j] = np.sqrt(d)
+        for i in range(j + 1, n):
+            acc = P[i, j]
+            for k in range(j):
+                acc -= L[i, k] * L[j, k]
+            L[i, j] = acc / L[j, j]
+        for i in range(j):
+            L[i, j] = 0.0
+
+
+@njit(cache=True)
+def _solve_lower(L, B, n):
+    """B ← L⁻¹ B in place (L lower triangular)."""
+    for col in range(n):
+        for i in range(n):
+            acc = B[i, col]
+            for k in range(i):
+                acc -= L[i, k] * B[k, col]
+            B[i, col] = acc / L[i, i]
+
+
+@njit(cache=True)
+def _solve_upper_t(L, B, n):
+    """B ← L⁻ᵀ B in place."""
+    for col in range(n):
+        for i in range(n - 1, -1, -1):
+            acc = B[i, col]
+            for k in range(i + 1, n):
+                acc -= L[k, i] * B[k, col]
+            B[i, col] = acc / L[i, i]
+
+
+@njit(cache=True)
+def _forward(Phi, Q, H, rows, z, first, steps, M, n, fold, Ra, ra, store, m_all, K_all, P_all, vec, mat):
+    """The filter conditioned on a over one interval's M samples; returns (m⁻, K⁻, P⁻) at b
+    (views into the workspace vec, mat). With ``store`` each sample's filtered m_i, K_i, P_i go
+    to m_all, K_all, P_all (recovery); with ``fold`` the innovation rows into (Ra, ra) (factors)."""
+    m, m2, hP, hK, w = vec[0], vec[1], vec[2], vec[3], vec[4]
+    K, P, K2, P2, tmp = mat[0], mat[1], mat[2], mat[3], mat[4]
+    m[:] = 0.0
+    K[:, :] = 0.0
+    P[:, :] = 0.0
+    for i in range(n):
+        K[i, i] = 1.0  # s_0 = a exactly: m = 0, K = I, P = 0
+    for i in range(M):
+        _predict(Phi[steps[i]], Q[steps[i]], m, K, P, tmp, m2, K2, P2, n)
+        m, m2, K, K2, P, P2 = m2, m, K2, K, P2, P
+        _accel_update(H, rows, z[first + i], m, K, P, fold, Ra, ra, hP, hK, w, n)
+        if store:
+            m_all[i, :] = m
+            K_all[i, :, :] = K
+            P_all[i, :, :] = P
+    _predict(Phi[steps[M]], Q[steps[M]], m, K, P, tmp, m2, K2, P2, n)
+    return m2, K2, P2
+
+
+@njit(cache=True)
+def interval_factors(Phi, Q, H, rows, group_index, z, first, count, step_offset, step_u):
+    """Every interval's factor rows on (a, b) in the 12-state layout.
+
+    Args:
+        Phi, Q: (G, U, p, p) per state group, per distinct step Δt (padded past the group's size).
+        H: (G, h, p) the whitened accelerometer rows on each group's states (in group order);
+            rows: (G, h) which of the h rows act on each group (-1: none).
+        group_index: (G, p) the 12-state index of each group position (-1: pad).
+        z: (N, h) whitened accelerometer samples; first, count: (I,) each interval's first sample
+            and number of samples; step_offset: (I,) where its M+1 steps start in step_u (S,).
+    Returns:
+        (Aa, Ab, rhs): (I, 24, 12), (I, 24, 12), (I, 24): ‖Aa a + Ab b - rhs‖² is interval j's
+        -2 log p(z, b | a) up to a constant; per state one row on a and one on (a, b).
+    """
+    G, _, p, _ = Phi.shape
+    n_intervals = first.shape[0]
+    Aa = np.zeros((n_intervals, 2 * N_STATE, N_STATE))
+    Ab = np.zeros((n_intervals, 2 * N_STATE, N_STATE))
+    rhs = np.zeros((n_intervals, 2 * N_STATE))
+    vec, mat = np.zeros((5, p)), np.zeros((5, p, p))
+    Ra, ra, L = np.zeros((p, p)), np.zeros(p), np.zeros((p, p))
+    none_m, none_P = np.zeros((0, p)), np.zeros((0, p, p))
+    sizes = (group_index >= 0).sum(axis=1)
+    for j in range(n_intervals):
+        row = 0
+        steps = step_u[step_offset[j]:step_offset[j] + count[j] + 1]
+        for g in range(G):
+            n = sizes[g]
+            Ra[:, :] = 0.0
+            ra[:] = 0.0
+            m_b, K_b, P_b = _forward(Phi[g], Q[g], H[g], rows[g], z, first[j], steps, count[j], n, True, Ra, ra,
+                                     False, none_m, none_P, none_P, vec, mat)
+            _cholesky_lower(P_b, L, n)
+            W = mat[4]
+            W[:, :] = 0.0
+            for r in range(n):
+                W[r, r] = 1.0
+            _solve_lower(L, W, n)  # L⁻¹
+            for r in range(n):
+                for c in range(n):
+                    col = group_index[g, c]
+                    Aa[j, row, col] = Ra[r, c]  # the accelerometer rows on a
+                    Ab[j, row + 1, col] = W[r, c]  # L⁻¹ (b - K⁻ a - m⁻)
+                    acc = 0.0
+                    for k in range(n):
+                        acc += W[r, k] * K_b[k, c]
+                    Aa[j, row + 1, col] = -acc
+                rhs[j, row] = ra[r]
+                acc = 0.0
+                for k in range(n):
+                    acc += W[r, k] * m_b[k]
+                rhs[j, row + 1] = acc
+                row += 2
+    return Aa, Ab, rhs
+
+
+@njit(cache=True)
+def _backward_step(Phi, Q, m, K, P, A_next, B_next, c_next, O_next, A, B, c, O, n, mat):
+    """One conditioned RTS step: (A, B, c, Ω) of s_i from those of s_{i+1} (module docstring)."""
+    X, P_pred, L, J, Gm, T1, T2 = mat[0], mat[1], mat[2], mat[3], mat[4], mat[5], mat[6]
+    _mul(Phi, P, X, n)  # Φ P_i
+    _mul_t(X, Phi, P_pred, n)
+    for i in range(n):
+        for k in range(n):
+            P_pred[i, k] += Q[i, k]  # P⁻_{i+1}
+    _cholesky_lower(P_pred, L, n)
+    _solve_lower(L, X, n)
+    _solve_upper_t(L, X, n)  # X = (P⁻)⁻¹ Φ P_i = Jᵀ
+    for i in range(n):
+        for k in range(n):
+            J[i, k] = X[k, i]
+    _mul(J, Phi, Gm, n)
+    for i in range(n):
+        for k in range(n):
+            Gm[i, k] = (1.0 if i == k else 0.0) - Gm[i, k]  # G = I - J Φ
+    _mul(Gm, K, T1, n)
+    _mul(J, A_next, T2, n)
+    for i in range(n):
+        for k in range(n):
+            A[i, k] = T1[i, k] + T2[i, k]
+    _mul(J, B_next, B, n)
+    for i in range(n):
+        acc = 0.0
+        for k in range(n):
+            acc += Gm[i, k] * m[k] + J[i, k] * c_next[k]
+        c[i] = acc
+    _mul(Gm, P, T1, n)
+    _mul_t(T1, Gm, O, n)  # G P Gᵀ
+    for i in range(n):
+        for k in range(n):
+            T2[i, k] = Q[i, k] + O_next[i, k]
+    _mul(J, T2, T1, n)
+    _mul_t(T1, J, T2, n)  # J (Q + Ω_{i+1}) Jᵀ
+    for i in range(n):
+        for k in range(n):
+            O[i, k] += T2[i, k]
+
+
+@njit(cache=True)
+def recover_samples(Phi, Q, H, rows, group_index, z, first, count, step_offset, step_u,
+                    x_anchor, P_anchor, cross, pairs, out_x, out_cov):
+    """Means and chosen covariance entries of every eliminated sample, written in place.
+
+    Args:
+        Phi … step_u: as for ``interval_factors``.
+        x_anchor: (J, 12) the solved anchors; P_anchor: (J, 12, 12) their marginals; cross:
+            (J-1, 12, 12) Cov(a_j, a_{j+1}) (interval j lies between anchors j and j+1).
+        pairs: (c, 2) the covariance entries (k, l) wanted per sample.
+        out_x: (N, 12), out_cov: (N, c); rows first[j] … first[j] + count[j] - 1 are written.
+    """
+    G, _, p, _ = Phi.shape
+    M_max = max(count.max(), 1) if count.size else 1
+    m_all, K_all, P_all = np.zeros((M_max, p)), np.zeros((M_max, p, p)), np.zeros((M_max, p, p))
+    A_s, B_s, O_s = np.zeros((G, M_max, p, p)), np.zeros((G, M_max, p, p)), np.zeros((G, M_max, p, p))
+    c_s = np.zeros((G, M_max, p))
+    vec, mat = np.zeros((5, p)), np.zeros((7, p, p))
+    zero_m, zero_v, eye = np.zeros((p, p)), np.zeros(p), np.eye(p)
+    no_R, no_r = np.zeros((0, 0)), np.zeros(0)
+    sizes = (group_index >= 0).sum(axis=1)
+    group_of, pos_of = np.zeros(N_STATE, np.int64), np.zeros(N_STATE, np.int64)
+    for g in range(G):
+        for r in range(sizes[g]):
+            group_of[group_index[g, r]] = g
+            pos_of[group_index[g, r]] = r
+    C = np.empty((2 * N_STATE, 2 * N_STATE))
+    for j in range(first.shape[0]):
+        M = count[j]
+        if M == 0:
+            continue
+        C[:N_STATE, :N_STATE] = P_anchor[j]
+        C[:N_STATE, N_STATE:] = cross[j]
+        C[N_STATE:, :N_STATE] = cross[j].T
+        C[N_STATE:, N_STATE:] = P_anchor[j + 1]
+        steps = step_u[step_offset[j]:step_offset[j] + M + 1]
+        for g in range(G):
+            n = sizes[g]
+            _forward(Phi[g], Q[g], H[g], rows[g], z, first[j], steps, M, n, False, no_R, no_r, True,
+                     m_all, K_all, P_all, vec, mat)
+            for i in range(M - 1, -1, -1):  # s_{M+1} = b: A = 0, B = I, c = 0, Ω = 0
+                last = i == M - 1
+                _backward_step(Phi[g, steps[i + 1]], Q[g, steps[i + 1]], m_all[i], K_all[i], P_all[i],
+                               zero_m if last else A_s[g, i + 1], eye if last else B_s[g, i + 1],
+                               zero_v if last else c_s[g, i + 1], zero_m if last else O_s[g, i + 1],
+                               A_s[g, i], B_s[g, i], c_s[g, i], O_s[g, i], n, mat)
+        for i in range(M):
+            s = first[j] + i
+            for k in range(N_STATE):  # mean = A x_a + B x_b + c
+                g, r = group_of[k], pos_of[k]
+                acc = c_s[g, i, r]
+                for q in range(sizes[g]):
+                    col = group_index[g, q]
+                    acc += A_s[g, i, r, q] * x_anchor[j, col] + B_s[g, i, r, q] * x_anchor[j + 1, col]
+                out_x[s, k] = acc
+            for e in range(pairs.shape[0]):  # [A B] C [A B]ᵀ + Ω, entry (k, l)
+                k, l = pairs[e, 0], pairs[e, 1]
+                g, r, h, t = group_of[k], pos_of[k], group_of[l], pos_of[l]
+                acc = O_s[g, i, r, t] if g == h else 0.0
+                for q in range(sizes[g]):
+                    a1, b1 = group_index[g, q], N_STATE + group_index[g, q]
+                    A_rq, B_rq = A_s[g, i, r, q], B_s[g, i, r, q]
+                    for v in range(sizes[h]):
+                        a2, b2 = group_index[h, v], N_STATE + group_index[h, v]
+                        A_tv, B_tv = A_s[h, i, t, v], B_s[h, i, t, v]
+                        acc += A_rq * (C[a1, a2] * A_tv + C[a1, b2] * B_tv) + B_rq * (C[b1, a2] * A_tv + C[b1, b2] * B_tv)
+                out_cov[s, e] = acc
