@@ -187,6 +187,23 @@ def _cmd_tune(args) -> int:
     return EXIT_OK
 
 
+def _cmd_compare(args) -> int:
+    """Filter, batch smoother and iSAM2 on one run (or given solution files) → metrics, figures, report."""
+    from eval.compare import ESTIMATORS, compare_run, headline_lines, parse_solutions
+
+    solutions = parse_solutions(args.solutions)
+    estimators = tuple(solutions) if solutions else ESTIMATORS
+    if args.no_isam2:
+        estimators = tuple(e for e in estimators if e != "isam2")
+        solutions.pop("isam2", None)
+    metrics = compare_run(args.run, args.out, solutions=solutions, model=args.model, estimators=estimators,
+                          progress=not args.quiet, save_solutions=args.save_solutions)
+    for line in headline_lines(metrics):
+        print(line)
+    print(f"wrote     {os.path.join(args.out, 'report.html')} (and {len(metrics['outputs']) - 1} more files there)")
+    return EXIT_OK
+
+
 class _Parser(argparse.ArgumentParser):
     """argparse that reports a usage mistake in the one-line form of every other error."""
 
@@ -243,6 +260,21 @@ def build_parser() -> argparse.ArgumentParser:
     tune.add_argument("--out", required=True, metavar="model.toml")
     tune.add_argument("--plots", metavar="DIR", help="write the paper's Fig. 1 analogue there")
     tune.set_defaults(handler=_cmd_tune)
+
+    compare = verbs.add_parser("compare", help="filter, batch smoother and iSAM2 on one run → metrics, figures, "
+                               "report.html")
+    compare.add_argument("run", metavar="RUN.toml")
+    compare.add_argument("--out", required=True, metavar="DIR", help="folder for metrics.json, metrics.csv, the "
+                         "figures and report.html (created if needed)")
+    compare.add_argument("--solutions", nargs="+", metavar="NAME=FILE",
+                         help="compare these solution files (e.g. filter=f.parquet batch=b.parquet) instead of "
+                         "running the estimators")
+    compare.add_argument("--model", metavar="FILE", help="model parameters (as `tune` writes them)")
+    compare.add_argument("--no-isam2", action="store_true", help="leave iSAM2 out (it costs the most)")
+    compare.add_argument("--save-solutions", action="store_true",
+                         help="also write each computed solution there as solution_NAME.parquet")
+    compare.add_argument("--quiet", action="store_true", help="no progress bar")
+    compare.set_defaults(handler=_cmd_compare)
 
     sim = verbs.add_parser("simulate", help="simulate a test run (RINEX, accelerometer, truth) of a scenario")
     sim.add_argument("--scenario", required=True, choices=sorted(SCENARIOS), help="what is driven")
