@@ -239,8 +239,9 @@ def _nees_across_runs(blocks: list[dict]) -> dict:
     m = blocks[0]["dim"]
     dof = N**2 / sum(1.0 / b["dof"] for b in blocks)
     lower, upper = nees_band(m, dof)
+    inside = sum(b["lower"] <= b["mean"] <= b["upper"] for b in blocks)
     return {"mean": float(np.mean([b["mean"] for b in blocks])), "lower": lower, "upper": upper, "dof": float(dof),
-            "dim": m, "runs": N, "runs_inside_own_band": int(sum(b["lower"] <= b["mean"] <= b["upper"] for b in blocks))}
+            "dim": m, "runs": N, "runs_inside_own_band": int(inside)}
 
 
 def summarise(per_run: list[dict]) -> dict:
