@@ -11,12 +11,19 @@ kernel exploits the model's structure instead of multiplying 12 × 12 matrices:
 - the single-difference update (eq. 4) computes h, H = [-u, …, 1] and the elevation weights
   row by row and solves with a Cholesky factor of the m × m innovation covariance.
 
-Double differences (an option) take the Python path (``filter.gnss_linearization``). ``forward_filter_fast`` returns
+Double differences (an option) take the Python path (``filter.gnss_linearization``) for the update;
+their prediction to the epoch is the same compiled ``_propagate``. ``forward_filter_fast`` returns
 the same ``FilterResult`` as the reference ``forward_filter`` (without stored steps) and is
 tested against it.
+
+For the RTS pass (``fast_rts``) the forward pass can keep checkpoints instead of every step: the
+filtered (x, P) entering each piece of the run, a piece being the accelerometer samples up to a GNSS
+epoch and that epoch (split every ``CHUNK_SAMPLES`` samples where GNSS is missing for long).
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
@@ -26,6 +33,8 @@ from phasefusion.model import StateModel
 from .filter import (STATUS_COAST, STATUS_FIXED, STATUS_INIT, FilterResult, _update, gnss_linearization,
                      initial_state)
 from .inputs import FilterInputs
+
+CHUNK_SAMPLES = 4096  # longest piece between two checkpoints: the RTS pass's buffers stay at 10 MB
 
 
 @njit(cache=True)
@@ -155,25 +164,72 @@ def _sd_update(x, P, sat_ref, sat_rov, z, a2, b2):
 
 
 @njit(cache=True)
-def _accel_segment(x, P, t_prev, times, z, alpha, B, sigma_lf, q_tau, r_var, out_x, out_P, start):
+def _store_covariance(out_P, row, P):
+    """out_P[row] = P (n, 12, 12), or the 12 variances and cov(v_e, v_n) for a (n, 13) out_P."""
+    if out_P.ndim == 3:
+        out_P[row] = P
+    else:
+        for i in range(12):
+            out_P[row, i] = P[i, i]
+        out_P[row, 12] = P[3, 4]
+
+
+@njit(cache=True)
+def _accel_segment(x, P, t_prev, times, z, alpha, B, sigma_lf, q_tau, r_var, out_x, out_P, start, pred_x, pred_P):
     """Process accelerometer samples times[k], z[k]; write outputs from row ``start``; returns t.
 
     out_P is (n, 12, 12) for full covariances, or (n, 13) for what a solution needs: the 12
     variances and the East-North velocity covariance (a gigabyte less for 900 000 samples).
+    pred_x (n, 12), pred_P (n, 12, 12) receive each step's prediction x⁻, P⁻ (for the RTS pass);
+    give them zero rows to keep none.
     """
-    full = out_P.ndim == 3
+    keep_pred = pred_x.shape[0] > 0
     for k in range(times.shape[0]):
         _propagate(x, P, times[k] - t_prev, alpha, B, sigma_lf, q_tau)
+        if keep_pred:
+            pred_x[start + k] = x
+            pred_P[start + k] = P
         _accel_update(x, P, z[k], r_var)
         out_x[start + k] = x
-        if full:
-            out_P[start + k] = P
-        else:
-            for i in range(12):
-                out_P[start + k, i] = P[i, i]
-            out_P[start + k, 12] = P[3, 4]
+        _store_covariance(out_P, start + k, P)
         t_prev = times[k]
     return t_prev
+
+
+@dataclass(frozen=True)
+class Checkpoints:
+    """Where the forward pass can be re-run from, piece by piece (the RTS pass's memory).
+
+    Piece p processes the accelerometer samples start[p]:stop[p], then the GNSS epoch gnss[p] if
+    gnss[p] ≥ 0. x[p], P[p] is the filtered state entering piece p, at t_rel_s[p] (x[0]: the
+    prior); x[c], P[c] is the state after the last piece.
+
+    Attributes:
+        x: (c + 1, 12); P: (c + 1, 12, 12); t_rel_s: (c + 1,); start, stop, gnss: (c,) int64.
+    """
+
+    x: np.ndarray
+    P: np.ndarray
+    t_rel_s: np.ndarray
+    start: np.ndarray
+    stop: np.ndarray
+    gnss: np.ndarray
+
+
+def _pieces(boundaries: np.ndarray, n: int, chunk: int):
+    """(start, stop, gnss) of the pieces: the samples before each GNSS epoch and the epoch, cut at chunk."""
+    pieces = []
+    low = 0
+    for j, high in enumerate([*boundaries.tolist(), n]):
+        closing = j if j < boundaries.size else -1  # the samples after the last epoch close with none
+        while high - low > chunk:
+            pieces.append((low, low + chunk, -1))
+            low += chunk
+        if high > low or closing >= 0:
+            pieces.append((low, high, closing))
+        low = high
+    start, stop, gnss = np.array(pieces, dtype=np.int64).reshape(-1, 3).T
+    return np.ascontiguousarray(start), np.ascontiguousarray(stop), np.ascontiguousarray(gnss)
 
 
 def forward_filter_fast(model: StateModel, inputs: FilterInputs, differences: str = "single",
@@ -188,6 +244,33 @@ def forward_filter_fast(model: StateModel, inputs: FilterInputs, differences: st
         from .filter import forward_filter  # GNSS-only runs are short: the reference is fast enough
 
         return forward_filter(model, inputs, differences)
+    return _forward(model, inputs, differences, covariance, None)[0]
+
+
+def forward_filter_checkpointed(model: StateModel, inputs: FilterInputs, differences: str = "single",
+                                covariance: str = "marginal", chunk_samples: int = CHUNK_SAMPLES):
+    """``forward_filter_fast`` of a run with accelerometers, keeping the checkpoints of the RTS pass.
+
+    Returns:
+        (FilterResult, Checkpoints): the result is ``forward_filter_fast``'s, bit for bit.
+    """
+    if inputs.accel_t_rel_s is None:
+        raise ValueError("checkpoints cut the accelerometer samples: a GNSS-only run has none")
+    if chunk_samples < 1:
+        raise ValueError(f"chunk_samples must be at least 1, not {chunk_samples}")
+    return _forward(model, inputs, differences, covariance, int(chunk_samples))
+
+
+def filter_parameters(model: StateModel):
+    """(α (3,), B, σ_lf, q_τ, σ_acc²): the model's numbers as the compiled kernels take them."""
+    alpha = np.array(model.accel_rw_psd_m2ps5, dtype=float)
+    return alpha, model.lf_rate_per_s, model.lf_sigma_mps2, model.clock_rw_psd_m2ps, model.accel_sigma_mps2**2
+
+
+def _forward(model: StateModel, inputs: FilterInputs, differences: str, covariance: str, chunk: int | None):
+    """The compiled forward pass; checkpoints kept when a chunk length is given (else None)."""
+    if covariance not in ("full", "marginal"):
+        raise ValueError(f"covariance must be 'full' or 'marginal', not {covariance!r}")
     t_acc = np.ascontiguousarray(inputs.accel_t_rel_s, dtype=float)
     z_acc = np.ascontiguousarray(inputs.accel_enu_mps2, dtype=float)
     n = t_acc.size
@@ -196,34 +279,43 @@ def forward_filter_fast(model: StateModel, inputs: FilterInputs, differences: st
     x, P = initial_state(model, inputs, t_prev)
     out_x = np.empty((n, 12))
     out_P = np.empty((n, 12, 12)) if covariance == "full" else np.empty((n, 13))
-    alpha = np.array(model.accel_rw_psd_m2ps5, dtype=float)
-    params = (alpha, model.lf_rate_per_s, model.lf_sigma_mps2, model.clock_rw_psd_m2ps, model.accel_sigma_mps2**2)
+    params = filter_parameters(model)
     weights = (model.phase_sigma_m**2, model.phase_sigma_elev_m**2)
-    # an accelerometer sample at the very time of a GNSS epoch comes after it (as the sort does)
+    no_x, no_P = np.empty((0, 12)), np.empty((0, 12, 12))
+    # an accelerometer sample at the very time of a GNSS epoch comes before it (as the sort does)
     boundaries = np.searchsorted(t_acc, gnss_t, side="right")
+    keep = chunk is not None
+    start, stop, gnss = _pieces(boundaries, n, chunk if keep else n)
+    c = start.size + 1 if keep else 0
+    ck_x, ck_P, ck_t = np.empty((c, 12)), np.empty((c, 12, 12)), np.empty(c)
     nis, nis_dof = [], []
-    done = 0
-    for j, stop in enumerate(boundaries):
-        t_prev = _accel_segment(x, P, t_prev, t_acc[done:stop], z_acc[done:stop], *params, out_x, out_P, done)
-        done = stop
+    for p in range(start.size):
+        if keep:
+            ck_x[p], ck_P[p], ck_t[p] = x, P, t_prev
+        a, b, j = start[p], stop[p], gnss[p]
+        t_prev = _accel_segment(x, P, t_prev, t_acc[a:b], z_acc[a:b], *params, out_x, out_P, a, no_x, no_P)
+        if j < 0:
+            continue
         epoch = inputs.gnss[j]
+        _propagate(x, P, max(gnss_t[j] - t_prev, 0.0), *params[:4])  # x⁻, P⁻ at the epoch, eq. (18)
         if differences == "single":
-            _propagate(x, P, max(gnss_t[j] - t_prev, 0.0), *params[:4])
             nis.append(_sd_update(x, P, epoch.sat_ref_enu_m, epoch.sat_rov_enu_m, epoch.z_m, *weights))
             nis_dof.append(epoch.z_m.size)
         else:
-            Phi, Q = model.discretize(max(gnss_t[j] - t_prev, 0.0))
-            x_pred, P_pred = Phi @ x, Phi @ P @ Phi.T + Q
-            H, z_lin, R = gnss_linearization(model, x_pred, epoch, differences)
-            x, P, s = _update(x_pred, P_pred, H, z_lin - H @ x_pred, R)
+            H, z_lin, R = gnss_linearization(model, x, epoch, differences)
+            x, P, s = _update(x, P, H, z_lin - H @ x, R)
             x, P = np.ascontiguousarray(x), np.ascontiguousarray(P)
             nis.append(s)
             nis_dof.append(H.shape[0])
         t_prev = gnss_t[j]
-    _accel_segment(x, P, t_prev, t_acc[done:], z_acc[done:], *params, out_x, out_P, done)
+    checkpoints = None
+    if keep:
+        ck_x[-1], ck_P[-1], ck_t[-1] = x, P, t_prev
+        checkpoints = Checkpoints(ck_x, ck_P, ck_t, start, stop, gnss)
     status = np.full(n, STATUS_FIXED, dtype=object)
     last = np.searchsorted(gnss_t, t_acc, side="right") - 1  # the last GNSS epoch at or before each sample
     status[last < 0] = STATUS_INIT
     age = t_acc - gnss_t[np.maximum(last, 0)]
     status[(last >= 0) & (age > 1.5 * inputs.gnss_interval_s)] = STATUS_COAST
-    return FilterResult(t_acc, out_x, out_P, status.astype(str), gnss_t, np.array(nis), np.array(nis_dof))
+    result = FilterResult(t_acc, out_x, out_P, status.astype(str), gnss_t, np.array(nis), np.array(nis_dof))
+    return result, checkpoints
