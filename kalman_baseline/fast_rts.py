@@ -1,0 +1,241 @@
+"""The RTS pass over the compiled filter, for full-length runs: memory O(epochs + one piece).
+
+``rts.rts_smooth`` needs every step's Φ, x⁻, P⁻, x, P (gigabytes at 1 kHz for 15 minutes). Here the
+forward pass keeps only checkpoints (``fast.forward_filter_checkpointed``: the filtered state
+entering each piece, a piece being the accelerometer samples up to a GNSS epoch and that epoch).
+The backward pass then takes the pieces from the last to the first and, for each,
+
+1. re-runs the forward filter from its checkpoint over its accelerometer samples with the same
+   compiled kernel (``fast._accel_segment``), so bit for bit the first pass, keeping the piece's
+   x, P, x⁻, P⁻ in buffers allocated once;
+2. predicts to the piece's GNSS epoch (Φ, Q from Δt); the filtered state after that epoch's
+   update is the next checkpoint, so the update is not repeated and double differences need
+   neither H nor a Python call here;
+3. runs the RTS recursion (Rauch, Tung & Striebel 1965) backwards through the piece,
+
+    C_k = P_k Φ_{k+1}ᵀ (P⁻_{k+1})⁻¹                      (a Cholesky solve, not an inverse)
+    x^s_k = x_k + C_k (x^s_{k+1} - x⁻_{k+1})
+    P^s_k = P_k + C_k (P^s_{k+1} - P⁻_{k+1}) C_kᵀ          (its upper triangle, mirrored)
+
+carrying (x^s, x⁻, P^s, P⁻, Δt) of a piece's first step into the piece before it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+from numba import njit
+
+from phasefusion.model import StateModel
+
+from .fast import (CHUNK_SAMPLES, Checkpoints, _accel_segment, _propagate, _store_covariance, filter_parameters,
+                   forward_filter_checkpointed)
+from .filter import FilterResult, forward_filter
+from .inputs import FilterInputs
+from .rts import rts_smooth
+
+
+@njit(cache=True)
+def _phi_times(A, dt, B):
+    """A ← Φ(Δt) A in place: Φ's row operations (eq. 11 per axis, eq. 16 for a_lf)."""
+    half = 0.5 * dt * dt
+    decay = np.exp(-B * dt)
+    for i in range(3):
+        r, v, a = i, 3 + i, 6 + i
+        for j in range(12):
+            A[r, j] += dt * A[v, j] + half * A[a, j]
+            A[v, j] += dt * A[a, j]
+    for j in range(12):
+        A[9, j] *= decay
+        A[10, j] *= decay
+
+
+@njit(cache=True)
+def _cholesky_solve(S, A, L, G):
+    """G = S⁻¹ A for a symmetric positive definite S (12 × 12, its lower triangle); returns success."""
+    for j in range(12):  # S = L Lᵀ
+        d = S[j, j]
+        for k in range(j):
+            d -= L[j, k] * L[j, k]
+        if not d > 0.0:
+            return False
+        d = np.sqrt(d)
+        L[j, j] = d
+        for i in range(j + 1, 12):
+            value = S[i, j]
+            for k in range(j):
+                value -= L[i, k] * L[j, k]
+            L[i, j] = value / d
+    for i in range(12):  # L Y = A, row by row (G holds Y)
+        for c in range(12):
+            G[i, c] = A[i, c]
+        for k in range(i):
+            l_ik = L[i, k]
+            for c in range(12):
+                G[i, c] -= l_ik * G[k, c]
+        inverse = 1.0 / L[i, i]
+        for c in range(12):
+            G[i, c] *= inverse
+    for i in range(11, -1, -1):  # Lᵀ G = Y
+        for k in range(i + 1, 12):
+            l_ki = L[k, i]
+            for c in range(12):
+                G[i, c] -= l_ki * G[k, c]
+        inverse = 1.0 / L[i, i]
+        for c in range(12):
+            G[i, c] *= inverse
+    return True
+
+
+@njit(cache=True)
+def _rts_step(x, P, dt_next, B, x_pred_next, P_pred_next, xs, Ps, A, L, G, D, DG):
+    """One RTS step backwards: (xs, Ps) at k+1 in, at k out, in place (the module's recursion).
+
+    G = (P⁻_{k+1})⁻¹ Φ P_k = C_kᵀ, so x^s = x + Gᵀ d and P^s = P + Gᵀ D G; A, L, G, D, DG are
+    12 × 12 work arrays.
+    """
+    A[:, :] = P
+    _phi_times(A, dt_next, B)  # Φ P_k
+    if not _cholesky_solve(P_pred_next, A, L, G):
+        G[:, :] = np.linalg.solve(P_pred_next, A)  # P⁻ not positive definite in floating point: LU
+    for i in range(12):
+        for j in range(12):
+            D[i, j] = Ps[i, j] - P_pred_next[i, j]
+    for i in range(12):  # x^s_k = x_k + C_k (x^s_{k+1} - x⁻_{k+1}); column 0 of DG holds the difference
+        DG[i, 0] = xs[i] - x_pred_next[i]
+    for i in range(12):
+        value = x[i]
+        for k in range(12):
+            value += G[k, i] * DG[k, 0]
+        xs[i] = value
+    for i in range(12):  # D G
+        for j in range(12):
+            DG[i, j] = 0.0
+        for k in range(12):
+            d_ik = D[i, k]
+            for j in range(12):
+                DG[i, j] += d_ik * G[k, j]
+    for i in range(12):  # P^s_k = P_k + Gᵀ (D G): the upper triangle, mirrored (symmetric by construction)
+        for j in range(i, 12):
+            Ps[i, j] = P[i, j]
+    for k in range(12):
+        for i in range(12):
+            g = G[k, i]
+            for j in range(i, 12):
+                Ps[i, j] += g * DG[k, j]
+    for i in range(12):
+        for j in range(i + 1, 12):
+            Ps[j, i] = Ps[i, j]
+
+
+@njit(cache=True)
+def _backward(ck_x, ck_P, ck_t, start, stop, gnss, gnss_t, t_acc, z_acc, alpha, B, sigma_lf, q_tau, r_var,
+              forward_x, out_x, out_P, bx, bP, bx_pred, bP_pred):
+    """The backward pass over all pieces (the module's steps 1-3); returns max |re-run x - forward x|.
+
+    bx, bP, bx_pred, bP_pred: buffers of one piece, (m + 1, 12) and (m + 1, 12, 12) for the
+    longest piece's m samples plus its GNSS epoch.
+    """
+    mismatch = 0.0
+    x, P = np.empty(12), np.empty((12, 12))
+    xs, Ps = np.empty(12), np.empty((12, 12))  # smoothed at the step after the current one
+    x_pred_next, P_pred_next = np.empty(12), np.empty((12, 12))
+    dt_next = 0.0
+    have_next = False
+    dt = np.empty(bx.shape[0])
+    A, L, G, D, DG = np.empty((12, 12)), np.zeros((12, 12)), np.empty((12, 12)), np.empty((12, 12)), np.empty((12, 12))
+    for p in range(start.shape[0] - 1, -1, -1):
+        a, b, j = start[p], stop[p], gnss[p]
+        m = b - a
+        x[:] = ck_x[p]
+        P[:, :] = ck_P[p]
+        t_prev = _accel_segment(x, P, ck_t[p], t_acc[a:b], z_acc[a:b], alpha, B, sigma_lf, q_tau, r_var,
+                                bx, bP, 0, bx_pred, bP_pred)
+        for k in range(m):
+            dt[k] = t_acc[a + k] - (t_acc[a + k - 1] if k > 0 else ck_t[p])  # the Δt the kernel used
+            for i in range(12):
+                mismatch = max(mismatch, abs(bx[k, i] - forward_x[a + k, i]))
+        steps = m
+        if j >= 0:  # the GNSS epoch: its prediction here, its filtered state the next checkpoint
+            dt[m] = max(gnss_t[j] - t_prev, 0.0)
+            _propagate(x, P, dt[m], alpha, B, sigma_lf, q_tau)
+            bx_pred[m] = x
+            bP_pred[m] = P
+            bx[m] = ck_x[p + 1]
+            bP[m] = ck_P[p + 1]
+            steps = m + 1
+        for s in range(steps - 1, -1, -1):
+            if have_next:
+                _rts_step(bx[s], bP[s], dt_next, B, x_pred_next, P_pred_next, xs, Ps, A, L, G, D, DG)
+            else:  # the last step: smoothed = filtered
+                xs[:] = bx[s]
+                Ps[:, :] = bP[s]
+                have_next = True
+            if s < m:
+                out_x[a + s] = xs
+                _store_covariance(out_P, a + s, Ps)
+            x_pred_next[:] = bx_pred[s]
+            P_pred_next[:, :] = bP_pred[s]
+            dt_next = dt[s]
+    return mismatch
+
+
+def rts_backward(model: StateModel, inputs: FilterInputs, forward: FilterResult, checkpoints: Checkpoints,
+                 covariance: str = "marginal"):
+    """The RTS pass from a checkpointed forward run; smoothed states at every accelerometer sample.
+
+    Args:
+        model, inputs: those of the forward run (``fast.forward_filter_checkpointed``).
+        forward: its result (only its x is read, to check that the re-run repeats it).
+        checkpoints: its checkpoints.
+        covariance: "full" gives P^s (n, 12, 12); "marginal" (n, 13): the 12 variances and cov(v_e, v_n).
+    Returns:
+        (x^s (n, 12), P^s).
+    """
+    if covariance not in ("full", "marginal"):
+        raise ValueError(f"covariance must be 'full' or 'marginal', not {covariance!r}")
+    t_acc = np.ascontiguousarray(inputs.accel_t_rel_s, dtype=float)
+    z_acc = np.ascontiguousarray(inputs.accel_enu_mps2, dtype=float)
+    n = t_acc.size
+    rows = int((checkpoints.stop - checkpoints.start).max()) + 1  # the longest piece and its GNSS epoch
+    buffers = (np.empty((rows, 12)), np.empty((rows, 12, 12)), np.empty((rows, 12)), np.empty((rows, 12, 12)))
+    out_x = np.empty((n, 12))
+    out_P = np.empty((n, 12, 12)) if covariance == "full" else np.empty((n, 13))
+    ck = checkpoints
+    mismatch = _backward(ck.x, ck.P, ck.t_rel_s, ck.start, ck.stop, ck.gnss, forward.gnss_t_rel_s, t_acc, z_acc,
+                         *filter_parameters(model), np.ascontiguousarray(forward.x), out_x, out_P, *buffers)
+    if mismatch != 0.0:  # a bug (the kernels are deterministic), not bad input
+        raise RuntimeError(f"the RTS pass's re-run left the forward pass by {mismatch:g}: not bit for bit")
+    return out_x, out_P
+
+
+def marginal_covariance(P: np.ndarray) -> np.ndarray:
+    """(n, 12, 12) → (n, 13): the 12 variances and cov(v_e, v_n), the layout of ``tables.solution_table``."""
+    return np.column_stack([np.einsum("nii->ni", P), P[:, 3, 4]])
+
+
+def rts_smooth_fast(model: StateModel, inputs: FilterInputs, differences: str = "single",
+                    covariance: str = "marginal", chunk_samples: int = CHUNK_SAMPLES):
+    """Forward filter and RTS pass of a run, compiled and memory-lean.
+
+    The plain ``rts_smooth(forward_filter(..., keep_steps=True))`` on the same inputs, to rounding,
+    and tested against it. A GNSS-only run (short: no 1 kHz samples) takes that plain path.
+
+    Args:
+        model, inputs, differences: as ``forward_filter``.
+        covariance: "full" or "marginal" (see ``rts_backward``); the forward result's P likewise.
+        chunk_samples: longest stretch of samples between two checkpoints (bounds the buffers).
+    Returns:
+        (forward FilterResult without steps, x^s (n, 12), P^s (n, 12, 12) or (n, 13)).
+    """
+    if inputs.accel_t_rel_s is None:
+        forward = forward_filter(model, inputs, differences, keep_steps=True)
+        x_s, P_s = rts_smooth(forward)
+        forward = dataclasses.replace(forward, steps=[])
+        if covariance == "marginal":
+            return dataclasses.replace(forward, P=marginal_covariance(forward.P)), x_s, marginal_covariance(P_s)
+        return forward, x_s, P_s
+    forward, checkpoints = forward_filter_checkpointed(model, inputs, differences, covariance, chunk_samples)
+    x_s, P_s = rts_backward(model, inputs, forward, checkpoints, covariance)
+    return forward, x_s, P_s
