@@ -6,7 +6,8 @@ On the forward filter's own linearisation (its steps' Φ, Q, H), backwards from 
     x^s_k = x_k + C_k (x^s_{k+1} - x⁻_{k+1})
     P^s_k = P_k + C_k (P^s_{k+1} - P⁻_{k+1}) C_kᵀ
 
-(Rauch, Tung & Striebel 1965). It is the reference the GTSAM smoother is checked against.
+(Rauch, Tung & Striebel 1965). It is the reference the GTSAM smoother and the compiled pass
+(``fast_rts``, which keeps checkpoints instead of every step: full-length runs) are checked against.
 """
 
 from __future__ import annotations

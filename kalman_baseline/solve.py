@@ -13,9 +13,9 @@ from phasefusion.run import Run
 from phasefusion.tables import solution_table
 
 from .fast import forward_filter_fast
-from .filter import FilterResult, forward_filter
+from .fast_rts import rts_smooth_fast
+from .filter import FilterResult
 from .inputs import filter_inputs
-from .rts import rts_smooth
 
 
 @dataclass(frozen=True)
@@ -30,15 +30,19 @@ class FilterRun:
 
 def filter_run(run: Run, model: StateModel | None = None, smooth_rts: bool = False, differences: str = "single",
                pre: Preprocessed | None = None) -> FilterRun:
-    """Preprocess (unless given), filter and optionally RTS-smooth a run into a solution table."""
+    """Preprocess (unless given), filter and optionally RTS-smooth a run into a solution table.
+
+    Both keep only what the table needs (variances and cov(v_e, v_n)); the RTS pass is the compiled,
+    checkpointed one (``fast_rts``), a GNSS-only run's the plain one over every kept step.
+    """
     model = run.model if model is None else model
     pre = preprocess(run) if pre is None else pre
     inputs = filter_inputs(run, pre)
     if smooth_rts:
-        result = forward_filter(model, inputs, differences=differences, keep_steps=True)
+        result, x, P = rts_smooth_fast(model, inputs, differences=differences, covariance="marginal")
     else:
         result = forward_filter_fast(model, inputs, differences=differences, covariance="marginal")
-    x, P = (rts_smooth(result) if smooth_rts else (result.x, result.P))
+        x, P = result.x, result.P
     if not (np.all(np.isfinite(x)) and np.all(np.isfinite(P))):
         # a bug, not bad input: say so instead of letting the table's check blame the output file
         raise FloatingPointError(f"the filter produced non-finite states from sample {int(np.argmin(np.isfinite(x).all(1)))}")
