@@ -1,0 +1,442 @@
+"""Monte Carlo on Dask: many seeds of a simulated scenario, each simulated, filtered, smoothed and scored.
+
+One Dask task per seed (``run_seed``) writes ``<out>/runs/seed-<N>.json`` atomically as it finishes;
+``montecarlo`` submits the seeds to a ``LocalCluster`` (processes, one thread each) or to an existing
+scheduler, and at the end writes ``summary.json``, ``summary.csv`` and the plots of
+``eval.montecarlo_plots``. With ``resume`` the seeds whose result file exists and parses are skipped.
+
+Worker loss. A task lost with a dead worker is re-run by the scheduler, up to ``allowed-failures``
+times (set to ``ALLOWED_FAILURES`` for a LocalCluster). A seed finished before the loss is not re-run:
+its future is released as soon as its result is read, and a task started again for a seed whose
+result file is already complete returns that file untouched (``overwrite=False``).
+
+Against an existing scheduler the workers write the result files themselves, so ``out_dir`` must be
+a folder the workers see under the same path (a shared file system).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import os
+import platform
+import tempfile
+import time
+import warnings
+from pathlib import Path
+
+from phasefusion import __version__
+from phasefusion.atomic import atomic_path
+from phasefusion.errors import PhasefusionError, PhasefusionWarning
+from phasefusion.sim.scenarios import SCENARIOS
+
+ESTIMATORS = ("filter", "batch", "isam2")
+DEFAULT_ESTIMATORS = ("filter", "batch")
+RESULT_FORMAT = "phasefusion-montecarlo-run/1"
+CONFIG_FORMAT = "phasefusion-montecarlo/1"
+SUMMARY_FORMAT = "phasefusion-montecarlo-summary/1"
+ALLOWED_FAILURES = 3  # worker deaths a task may suffer before it is given up (distributed's default)
+CONNECT_TIMEOUT_S = 10.0  # an unreachable scheduler is reported after this long
+CONFIG_FILE, SUMMARY_JSON, SUMMARY_CSV = "montecarlo.json", "summary.json", "summary.csv"
+# k=2: 95 ± 2 % of the samples pooled over the runs (the band of tests/test_kalman_consistency.py);
+# runs of 10 s of the model scenario spread by 1-2 % each, so 20 of them pool to a standard error of ~0.4 %.
+COVERAGE_BAND = (0.93, 0.97)
+SIMULATED_DURATION_S = (1.0, 4 * 3600.0)  # what phasefusion.sim.simulate accepts: checked before any task starts
+CHECKED_COLUMNS = ("e_m", "n_m", "u_m", "ve_mps", "vn_mps", "vu_mps", "speed_kmh")
+
+
+def result_path(out_dir: str | os.PathLike, seed: int) -> Path:
+    """Where the result of one seed lives: ``<out_dir>/runs/seed-<N>.json``."""
+    return Path(out_dir) / "runs" / f"seed-{seed}.json"
+
+
+def _identity(scenario: str, duration_s: float, estimators) -> dict:
+    """What makes two results members of the same Monte Carlo (the number of runs does not)."""
+    return {"scenario": scenario, "duration_s": float(duration_s), "estimators": list(estimators)}
+
+
+def read_result(path: str | os.PathLike, scenario: str, seed: int, duration_s: float, estimators) -> dict | None:
+    """The result of a finished seed, or None when the file is missing, partial, corrupt or of another run."""
+    try:
+        result = json.loads(Path(path).read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return None
+    if not isinstance(result, dict) or result.get("format") != RESULT_FORMAT or result.get("seed") != seed:
+        return None
+    if {k: result.get(k) for k in ("scenario", "duration_s")} != {"scenario": scenario, "duration_s": duration_s}:
+        return None
+    metrics = result.get("estimators")
+    if not isinstance(metrics, dict) or sorted(metrics) != sorted(estimators):
+        return None
+    return result
+
+
+def _troposphere(meta: dict) -> str:
+    """eq. (5)'s height correction where the simulated sky has a troposphere; none where it has none.
+
+    The model scenario switches the atmosphere off; correcting a delay that is not there puts a
+    bias of centimetres into the height (k=2 coverage of u_m 0.56 instead of 0.96, 20 s runs).
+    """
+    return "height" if meta["atmosphere"]["enabled"] else "none"
+
+
+def _scratch_root() -> str | None:
+    """Inside a Dask worker its own folder (removed by Dask even if the worker is killed), else the temp dir."""
+    try:
+        from distributed import get_worker
+
+        return get_worker().local_directory
+    except (ImportError, ValueError):
+        return None
+
+
+def _solve(name: str, run, pre):
+    if name == "filter":
+        from kalman_baseline.solve import filter_run
+
+        return filter_run(run, pre=pre).solution
+    from smoother.solve import smooth_run
+
+    return smooth_run(run, pre=pre, solver=name).solution
+
+
+def _facts(meta: dict, pre, samples: int, troposphere: str) -> dict:
+    facts = pre.facts
+    return {"phasefusion_version": __version__, "samples": samples, "gnss_epochs": int(facts["epochs"]),
+            "gnss_epochs_used": int(facts["epochs_used"]), "satellites": len(facts["satellites"]),
+            "fix_ratio": float(facts["fix_ratio"]), "slips_found": len(facts["slips"]),
+            "slips_injected": len(meta["slips"]), "troposphere": troposphere,
+            "gnss_rate_hz": float(meta["gnss_rate_hz"]), "t0_gps_s": float(meta["t0_gps_s"])}
+
+
+def run_seed(scenario: str, seed: int, duration_s: float | None, out_dir: str | os.PathLike,
+             estimators=DEFAULT_ESTIMATORS, overwrite: bool = True) -> Path:
+    """Simulate one seed, preprocess once, run the estimators, score them against the truth.
+
+    Args:
+        scenario: a name of ``phasefusion.sim.scenarios.SCENARIOS``.
+        seed: the simulator's seed.
+        duration_s: seconds simulated; None for the scenario's default.
+        out_dir: the Monte Carlo folder; the result goes to ``runs/seed-<seed>.json``.
+        estimators: any of "filter", "batch", "isam2".
+        overwrite: False returns an existing complete result untouched (a task re-run after its
+            worker died, when the first run had already finished).
+
+    Returns:
+        The path of the result file: {"format", "scenario", "seed", "duration_s", "estimators":
+        {name: eval.metrics.against_truth(...)}, "timings_s": {stage: s}, "facts": {...},
+        "worker": {"host", "pid"}}.
+    """
+    from eval.metrics import against_truth
+    from phasefusion.gnss.preprocess import PreprocessOptions, preprocess
+    from phasefusion.run import load_run
+    from phasefusion.sim.simulate import SimulationOptions, simulate
+
+    duration_s = float(SCENARIOS[scenario][1] if duration_s is None else duration_s)
+    estimators = list(estimators)
+    target = result_path(out_dir, seed)
+    if not overwrite and read_result(target, scenario, seed, duration_s, estimators) is not None:
+        return target
+    timings, metrics = {}, {}
+    start = clock = time.perf_counter()
+
+    def lap(stage):
+        nonlocal clock
+        now = time.perf_counter()
+        timings[stage], clock = now - clock, now
+
+    with tempfile.TemporaryDirectory(prefix=f"montecarlo-seed-{seed}-", dir=_scratch_root()) as scratch:
+        folder = Path(scratch) / "run"
+        simulated = simulate(scenario, seed, folder, SimulationOptions(duration_s=duration_s), progress=False)
+        meta = json.loads((folder / "meta.json").read_text(encoding="utf-8"))
+        lap("simulate")
+        run = load_run(simulated.run_toml)
+        troposphere = _troposphere(meta)
+        pre = preprocess(run, PreprocessOptions(troposphere=troposphere))
+        lap("preprocess")
+        for name in estimators:
+            solution = _solve(name, run, pre)
+            lap(name)
+            metrics[name] = against_truth(solution, run.truth, source=f"{scenario} seed {seed} {name}")
+            lap(f"{name}_metrics")
+        samples = metrics[estimators[0]]["samples"]
+    timings["total"] = time.perf_counter() - start
+    result = {"format": RESULT_FORMAT, "scenario": scenario, "seed": seed, "duration_s": duration_s,
+              "estimators": metrics, "timings_s": timings, "facts": _facts(meta, pre, samples, troposphere),
+              "worker": {"host": platform.node(), "pid": os.getpid()}}
+    target.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(target) as tmp:
+        tmp.write_text(json.dumps(result, indent=1) + "\n", encoding="utf-8")
+    return target
+
+
+def _checked_arguments(scenario, runs, duration_s, workers, estimators) -> tuple[float, list[str]]:
+    if scenario not in SCENARIOS:
+        raise PhasefusionError(None, f"unknown scenario {scenario!r}; known: {', '.join(SCENARIOS)}")
+    if isinstance(runs, bool) or not isinstance(runs, int) or runs < 1:
+        raise PhasefusionError(None, f"runs must be a whole number ≥ 1, got {runs!r}")
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
+        raise PhasefusionError(None, f"workers must be a whole number ≥ 1, got {workers!r}")
+    duration = float(SCENARIOS[scenario][1] if duration_s is None else duration_s)
+    if not (math.isfinite(duration) and SIMULATED_DURATION_S[0] <= duration <= SIMULATED_DURATION_S[1]):
+        raise PhasefusionError(None, f"duration {duration_s!r} s: must lie between {SIMULATED_DURATION_S[0]:g} s "
+                                     f"and {SIMULATED_DURATION_S[1]:g} s")
+    estimators = list(dict.fromkeys(estimators))
+    unknown = [name for name in estimators if name not in ESTIMATORS]
+    if unknown or not estimators:
+        raise PhasefusionError(None, f"estimators {', '.join(unknown) or '(none)'}: choose from {', '.join(ESTIMATORS)}")
+    return duration, estimators
+
+
+@contextlib.contextmanager
+def _client(scheduler: str | None, workers: int | None, connect_timeout_s: float):
+    """A Dask client: on a LocalCluster of ``workers`` processes, or on the scheduler at an address."""
+    import dask
+    from dask.system import CPU_COUNT
+    from distributed import Client, LocalCluster
+
+    if scheduler is None:
+        n = CPU_COUNT if workers is None else workers
+        with dask.config.set({"distributed.scheduler.allowed-failures": ALLOWED_FAILURES}):
+            with LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+                with Client(cluster) as client:
+                    yield client, {"scheduler": "LocalCluster", "workers": n, "allowed_failures": ALLOWED_FAILURES}
+        return
+    if workers is not None:
+        warnings.warn(f"--workers {workers} ignored: the scheduler at {scheduler} has its own workers",
+                      PhasefusionWarning, stacklevel=3)
+    try:
+        client = Client(scheduler, timeout=connect_timeout_s)
+    except (OSError, TimeoutError) as exc:
+        raise PhasefusionError(scheduler, f"no Dask scheduler reachable there within {connect_timeout_s:g} s "
+                                          f"({type(exc).__name__}: {exc})") from None
+    except (ValueError, TypeError) as exc:
+        raise PhasefusionError(scheduler, f"not a Dask scheduler address ({exc})") from None
+    with client:
+        allowed = client.run_on_scheduler(lambda dask_scheduler: dask_scheduler.allowed_failures)
+        if allowed < 1:
+            warnings.warn(f"the scheduler at {scheduler} has allowed-failures = {allowed}: a run on a worker "
+                          "that dies is given up, not re-run", PhasefusionWarning, stacklevel=3)
+        yield client, {"scheduler": scheduler, "workers": len(client.scheduler_info()["workers"]),
+                       "allowed_failures": int(allowed)}
+
+
+def _check_folder(out: Path, identity: dict, resume: bool) -> None:
+    """Before anything is written: the output is a folder, and when resuming, one of this Monte Carlo."""
+    if out.exists() and not out.is_dir():
+        raise PhasefusionError(out, "exists and is not a folder")
+    config = out / CONFIG_FILE
+    if resume and config.is_file():
+        try:
+            stored = json.loads(config.read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+            stored = None
+        stored = {k: v for k, v in stored.items() if k != "format"} if isinstance(stored, dict) else None
+        if stored != identity:
+            raise PhasefusionError(config, f"holds another Monte Carlo ({stored}), not {identity}: "
+                                           "use another --out, or drop --resume to start this one afresh")
+
+
+def _start_folder(out: Path, identity: dict, resume: bool) -> None:
+    """The identity file written, and without resume no result of an earlier Monte Carlo left behind."""
+    (out / "runs").mkdir(parents=True, exist_ok=True)
+    if not resume:
+        for old in (out / "runs").glob("seed-*.json"):
+            old.unlink()
+    with atomic_path(out / CONFIG_FILE) as tmp:
+        tmp.write_text(json.dumps({"format": CONFIG_FORMAT, **identity}, indent=1) + "\n", encoding="utf-8")
+
+
+def _run_all(client, todo, scenario, duration, out, estimators, progress, runs, done) -> dict:
+    """Submit one task per seed and read each result as it lands; returns {seed: error} of the failed."""
+    from distributed import as_completed
+    from tqdm.auto import tqdm
+
+    token = os.urandom(4).hex()  # two Monte Carlos on one scheduler must not share task keys
+    futures = [client.submit(run_seed, scenario, seed, duration, str(out), estimators, overwrite=False,
+                             pure=False, key=f"seed-{seed}-{scenario}-{token}") for seed in todo]
+    seed_of = {future.key: seed for future, seed in zip(futures, todo)}
+    pending = as_completed(futures)
+    del futures  # as_completed holds each future only until it is yielded
+    failed = {}
+    with tqdm(total=runs, initial=len(done), desc=f"montecarlo {scenario}", unit="run", disable=not progress) as bar:
+        for future in pending:
+            seed = seed_of[future.key]
+            try:
+                future.result()
+                result = read_result(result_path(out, seed), scenario, seed, duration, estimators)
+                if result is None:
+                    raise PhasefusionError(result_path(out, seed), "missing after its run finished: the workers "
+                                                                   "must see the output folder under the same path")
+                done[seed] = result
+            except Exception as exc:  # a bug in one run (its inputs are simulated): the others still count
+                failed[seed] = f"{type(exc).__name__}: {exc}"
+            finally:
+                future.release()  # a finished seed is not recomputed if its worker dies later
+                del future
+            bar.update()
+            bar.set_postfix(failed=len(failed))
+    return failed
+
+
+def montecarlo(scenario: str, runs: int, out_dir: str | os.PathLike, duration_s: float | None = None,
+               scheduler: str | None = None, workers: int | None = None, resume: bool = False,
+               estimators=DEFAULT_ESTIMATORS, progress: bool = True,
+               connect_timeout_s: float = CONNECT_TIMEOUT_S) -> dict:
+    """Monte Carlo of seeds 0 … runs−1 of a scenario, as Dask tasks; the summary dict (also summary.json).
+
+    Args:
+        scenario: a simulator scenario.
+        runs: number of seeds.
+        out_dir: folder for ``runs/seed-<N>.json``, ``summary.json``, ``summary.csv`` and the plots.
+        duration_s: seconds per run; None for the scenario's default.
+        scheduler: address of an existing Dask scheduler; None starts a LocalCluster.
+        workers: LocalCluster worker processes (default: the cores).
+        resume: skip seeds whose result file exists and parses; without it every seed is run afresh.
+        estimators: any of "filter", "batch", "isam2".
+        progress: a progress bar over the runs.
+        connect_timeout_s: how long to try reaching ``scheduler``.
+
+    Raises:
+        PhasefusionError: bad arguments, an unreachable scheduler, or a folder of another Monte Carlo.
+    """
+    duration, estimators = _checked_arguments(scenario, runs, duration_s, workers, estimators)
+    out = Path(out_dir).resolve()
+    identity = _identity(scenario, duration, estimators)
+    _check_folder(out, identity, resume)
+    done = {}
+    if resume:
+        for seed in range(runs):
+            result = read_result(result_path(out, seed), scenario, seed, duration, estimators)
+            if result is not None:
+                done[seed] = result
+    todo = [seed for seed in range(runs) if seed not in done]
+    skipped = len(done)
+    start = time.perf_counter()
+    where, failed = {"scheduler": None, "workers": 0, "allowed_failures": None}, {}
+    if todo:  # nothing to run: no cluster started, no scheduler contacted
+        with _client(scheduler, workers, connect_timeout_s) as (client, where):
+            _start_folder(out, identity, resume)
+            failed = _run_all(client, todo, scenario, duration, out, estimators, progress, runs, done)
+    else:
+        _start_folder(out, identity, resume)
+    execution = dict(where, wall_s=time.perf_counter() - start, submitted=len(todo), skipped=skipped)
+    return write_summary(out, identity, runs, done, failed, execution)
+
+
+def checks(per_run: list[dict]) -> dict:
+    """Per estimator: is the pooled k=2 coverage of each checked column in ``COVERAGE_BAND``, and the
+    mean NEES of each block across the runs inside its χ² band (``eval.metrics.summarise``)?"""
+    from eval.metrics import summarise
+
+    summary = summarise(per_run)["estimators"]
+    verdicts = {}
+    for name, across in summary.items():
+        scored = [run["estimators"][name] for run in per_run if name in run["estimators"]]
+        samples = sum(r["samples"] for r in scored)
+        coverage = {}
+        for column in CHECKED_COLUMNS:
+            pooled = sum(r["columns"][column]["coverage_k2"] * r["samples"] for r in scored) / samples
+            coverage[column] = {"pooled": pooled, "pass": COVERAGE_BAND[0] <= pooled <= COVERAGE_BAND[1]}
+        nees = {block: {"mean": b["mean"], "lower": b["lower"], "upper": b["upper"], "dof": b["dof"],
+                        "pass": b["lower"] <= b["mean"] <= b["upper"]} for block, b in across["nees"].items()}
+        coverage_ok = all(c["pass"] for c in coverage.values())
+        nees_ok = all(b["pass"] for b in nees.values())
+        verdicts[name] = {"coverage_k2": {"band": list(COVERAGE_BAND), "samples": samples, "columns": coverage,
+                                          "pass": coverage_ok},
+                          "nees": {"blocks": nees, "pass": nees_ok}, "pass": coverage_ok and nees_ok}
+    return verdicts
+
+
+def _csv_rows(metrics: dict, verdicts: dict) -> list[dict]:
+    rows = []
+    for name, across in metrics["estimators"].items():
+        row = dict.fromkeys(("lower", "upper", "pass"))
+        for column, figures in across["columns"].items():
+            checked = verdicts[name]["coverage_k2"]["columns"].get(column)
+            if checked is not None:
+                rows.append(dict(row, estimator=name, quantity=column, statistic="coverage_k2_pooled",
+                                 value=checked["pooled"], lower=COVERAGE_BAND[0], upper=COVERAGE_BAND[1],
+                                 **{"pass": checked["pass"]}))
+            for metric, spread in figures.items():
+                for statistic, value in spread.items():
+                    rows.append(dict(row, estimator=name, quantity=column, statistic=f"{metric}_{statistic}",
+                                     value=value))
+        for block, b in verdicts[name]["nees"]["blocks"].items():
+            rows.append(dict(estimator=name, quantity=block, statistic="nees_mean", value=b["mean"],
+                             lower=b["lower"], upper=b["upper"], **{"pass": b["pass"]}))
+        for statistic, value in across["u95_speed_kmh"].items():
+            rows.append(dict(row, estimator=name, quantity="speed_kmh", statistic=f"u95_{statistic}", value=value))
+    return rows
+
+
+def write_summary(out: Path, identity: dict, runs: int, done: dict, failed: dict, execution: dict) -> dict:
+    """summary.json, summary.csv and the plots from the finished seeds' results; returns the summary."""
+    import pandas as pd
+
+    from eval.metrics import summarise
+
+    from .montecarlo_plots import write_plots
+
+    per_run = [done[seed] for seed in sorted(done)]
+    finished_here = execution["submitted"] - len(failed)
+    if execution["submitted"] and execution["wall_s"] > 0:
+        execution["runs_per_minute"] = 60.0 * finished_here / execution["wall_s"]
+    summary = {"format": SUMMARY_FORMAT, **identity, "runs": runs, "completed": len(per_run),
+               "failed": {str(seed): error for seed, error in sorted(failed.items())}, "execution": execution}
+    if per_run:
+        stages = sorted({stage for r in per_run for stage in r["timings_s"]})
+        summary["timings_s"] = {s: sum(r["timings_s"].get(s, 0.0) for r in per_run) / len(per_run) for s in stages}
+        summary["metrics"] = summarise(per_run)
+        summary["checks"] = checks(per_run)
+        summary["pass"] = not failed and all(v["pass"] for v in summary["checks"].values())
+        summary["plots"] = [p.name for p in write_plots(per_run, summary["checks"], out)]
+        with atomic_path(out / SUMMARY_CSV) as tmp:
+            pd.DataFrame(_csv_rows(summary["metrics"], summary["checks"]),
+                         columns=["estimator", "quantity", "statistic", "value", "lower", "upper", "pass"]
+                         ).to_csv(tmp, index=False)
+    else:
+        summary["pass"] = False
+    with atomic_path(out / SUMMARY_JSON) as tmp:
+        tmp.write_text(json.dumps(summary, indent=1) + "\n", encoding="utf-8")
+    return summary
+
+
+def add_montecarlo_parser(subparsers):
+    """The ``montecarlo`` verb, added to the command line's subparsers (handler: ``cmd_montecarlo``)."""
+    parser = subparsers.add_parser("montecarlo", help="many simulated seeds as Dask tasks → coverage and NEES")
+    parser.add_argument("--scenario", required=True, choices=sorted(SCENARIOS), help="what is driven")
+    parser.add_argument("--runs", required=True, type=int, metavar="N", help="seeds 0 … N−1")
+    parser.add_argument("--out", required=True, metavar="DIR", help="folder for runs/, summary.json, .csv, plots")
+    parser.add_argument("--duration", type=float, metavar="S", help="seconds per run (default: the scenario's own)")
+    parser.add_argument("--scheduler", metavar="ADDRESS", help="an existing Dask scheduler (default: a LocalCluster)")
+    parser.add_argument("--workers", type=int, metavar="K", help="LocalCluster worker processes [the cores]")
+    parser.add_argument("--resume", action="store_true", help="skip seeds whose result file is complete")
+    parser.add_argument("--estimators", default=",".join(DEFAULT_ESTIMATORS), metavar="LIST",
+                        help=f"comma-separated, of {','.join(ESTIMATORS)} [{','.join(DEFAULT_ESTIMATORS)}]")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    parser.set_defaults(handler=cmd_montecarlo)
+    return parser
+
+
+def cmd_montecarlo(args) -> int:
+    """Run the Monte Carlo and print its headline figures; 0, or 1 when a seed failed (a bug)."""
+    estimators = [name.strip() for name in args.estimators.split(",") if name.strip()]
+    summary = montecarlo(args.scenario, args.runs, args.out, duration_s=args.duration, scheduler=args.scheduler,
+                         workers=args.workers, resume=args.resume, estimators=estimators, progress=not args.quiet)
+    execution = summary["execution"]
+    print(f"runs      {summary['completed']} of {summary['runs']} complete ({execution['skipped']} resumed, "
+          f"{execution['submitted']} run on {execution['scheduler'] or 'no cluster'} in {execution['wall_s']:.1f} s)")
+    for name, verdict in summary.get("checks", {}).items():
+        coverage = verdict["coverage_k2"]
+        worst = max(coverage["columns"].items(), key=lambda item: abs(item[1]["pooled"] - 0.95))
+        nees = " ".join(f"{block} {b['mean']:.2f} [{b['lower']:.2f}, {b['upper']:.2f}]"
+                        for block, b in verdict["nees"]["blocks"].items())
+        print(f"{name:<9} k=2 coverage furthest from 95 %: {worst[0]} {100 * worst[1]['pooled']:.1f} % "
+              f"(band {100 * coverage['band'][0]:.0f}-{100 * coverage['band'][1]:.0f} %); NEES {nees}; "
+              f"{'pass' if verdict['pass'] else 'FAIL'}")
+    for seed, error in summary["failed"].items():
+        print(f"failed    seed {seed}: {error}")
+    print(f"wrote     {Path(args.out).resolve() / SUMMARY_JSON}")
+    return 1 if summary["failed"] else 0
