@@ -275,8 +275,9 @@ def _run_all(client, todo, scenario, duration, out, estimators, progress, runs, 
             finally:
                 future.release()  # a finished seed is not recomputed if its worker dies later
                 del future
+            if failed:
+                bar.set_postfix(failed=len(failed), refresh=False)
             bar.update()
-            bar.set_postfix(failed=len(failed))
     return failed
 
 
