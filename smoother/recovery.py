@@ -24,11 +24,12 @@ FULL_PAIRS = np.array([(k, l) for k in range(N_STATES) for l in range(N_STATES)]
 COVARIANCES = ("marginal", "full")
 
 
-def anchor_solution(built: IntervalGraph, values: gtsam.Values):
+def anchor_solution(built: IntervalGraph, values: gtsam.Values, graph: gtsam.NonlinearFactorGraph | None = None):
     """(x (J, 12), P (J, 12, 12), cross (J-1, 12, 12)) of the anchors at ``values``: means, marginals
-    and Cov(A(j), A(j+1)), from the graph linearised there."""
+    and Cov(A(j), A(j+1)), from the graph (default: the built one) linearised there."""
     x = np.array([values.atVector(A(j)) for j in range(built.anchor_times.size)])
-    P, cross = chain_marginals(eliminate_in_time_order(built.graph, values), with_cross=True)
+    graph = built.graph if graph is None else graph
+    P, cross = chain_marginals(eliminate_in_time_order(graph, values), with_cross=True)
     return x, P, cross
 
 

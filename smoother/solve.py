@@ -47,6 +47,18 @@ class SmoothRun:
     incremental: IncrementalResult | None = None
 
 
+def _entry_values(model: StateModel, forward, anchor_times: np.ndarray) -> np.ndarray:
+    """(J, 12) the forward filter's view of each anchor before its epoch: its last output at or
+    before the anchor, propagated (eq. 9) to the anchor's time — the EKF's own linearisation point.
+
+    (The filter's output 1 ms away is 2.5 cm away at 90 km/h: beyond iSAM2's relinearisation threshold.)
+    """
+    last = np.clip(np.searchsorted(forward.t_rel_s, anchor_times, side="right") - 1, 0, forward.t_rel_s.size - 1)
+    dt_s = np.maximum(anchor_times - forward.t_rel_s[last], 0.0)
+    Phi, _ = model.discretize(dt_s)
+    return np.einsum("jab,jb->ja", Phi, forward.x[last])
+
+
 def smooth_run(run: Run, model: StateModel | None = None, solver: str = "batch", differences: str = "single",
                pre: Preprocessed | None = None, progress: bool = False) -> SmoothRun:
     """Smooth a run (with or without accelerometers): states at the GNSS epochs, 1 kHz recovered inside."""
@@ -57,16 +69,16 @@ def smooth_run(run: Run, model: StateModel | None = None, solver: str = "batch",
     inputs = filter_inputs(run, pre)
     forward = forward_filter_fast(model, inputs, differences=differences, covariance="marginal")
     layout = interval_layout(inputs)
-    nearest = np.clip(np.searchsorted(forward.t_rel_s, layout.anchor_times), 0, forward.t_rel_s.size - 1)
-    built = build_interval_graph(model, inputs, anchor_initial=forward.x[nearest], differences=differences,
-                                 layout=layout)
+    built = build_interval_graph(model, inputs, anchor_initial=_entry_values(model, forward, layout.anchor_times),
+                                 differences=differences, layout=layout)
     incremental = None
     if solver == "batch":
         values, iterations = gauss_newton(built.graph, built.initial)
+        x_anchor, P_anchor, cross = anchor_solution(built, values)
     else:
         incremental = isam2_interval(built, progress=progress)
         values, iterations = incremental.values, 1
-    x_anchor, P_anchor, cross = anchor_solution(built, values)
+        x_anchor, P_anchor, cross = anchor_solution(built, values, incremental.graph)
     if inputs.accel_t_rel_s is None:  # GNSS-only: the anchors are the epochs, the output rate
         t_out, x_out, P_out = layout.anchor_times, x_anchor, marginal_layout(P_anchor)
     else:

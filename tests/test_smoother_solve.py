@@ -1,10 +1,15 @@
 """The smoother on a run: the interval graph's batch and iSAM2 answers equal the filter's RTS pass at
-every 1 kHz sample, and `phasefusion smooth` writes the solution."""
+every 1 kHz sample (and at every epoch of a GNSS-only run), and `phasefusion smooth` writes the solution."""
+
+import dataclasses
 
 import numpy as np
 import pandas as pd
 import pytest
 
+from kalman_baseline.filter import forward_filter
+from kalman_baseline.inputs import filter_inputs
+from kalman_baseline.rts import rts_smooth
 from kalman_baseline.solve import filter_run
 from phasefusion import cli
 from smoother.solve import smooth_run
@@ -46,3 +51,18 @@ def test_smooth_command_with_isam2(short_drive, tmp_path, capsys, solutions):  #
     assert "expanded uncertainty (k=2)" in capsys.readouterr().out
     isam2 = pd.read_parquet(out)
     assert np.abs(isam2[COLUMNS].to_numpy() - batch[COLUMNS].to_numpy()).max() < ATOL_POS_M
+
+
+def test_gnss_only_run_equals_the_rts_pass_at_every_epoch(short_drive):  # noqa: F811
+    """Without the accelerometer file the same graph has empty intervals (the process model across
+    each 50 ms gap) and the solution lies at the GNSS epochs; it is the plain filter's RTS pass."""
+    run, pre, inputs, folder = short_drive
+    gnss_only = dataclasses.replace(run, accel=None)
+    smoothed = smooth_run(gnss_only, pre=pre).solution
+    forward = forward_filter(run.model, filter_inputs(gnss_only, pre), keep_steps=True)
+    xs, Ps = rts_smooth(forward)
+    assert len(smoothed) == len(inputs.gnss) == xs.shape[0] > 500
+    np.testing.assert_array_equal(smoothed.gps_time_s.to_numpy(), pre.t0_s + forward.t_rel_s)
+    assert np.abs(smoothed[COLUMNS].to_numpy() - xs[:, :3]).max() < ATOL_POS_M
+    sd_rts = np.sqrt(np.einsum("kii->ki", Ps[:, :3, :3]))
+    assert np.abs(smoothed[[f"sd_{c}" for c in COLUMNS]].to_numpy() - sd_rts).max() < ATOL_SD_M
