@@ -7,12 +7,14 @@ s_{i+1} - Φ_i s_i ~ N(0, Q_i) (eq. 9-16) and whitened accelerometer rows h s_i 
 (P_0 = 0) keeps the filtered state affine in a:
 
     s_i | a, z_1..i ~ N(m_i + K_i a, P_i),   m⁻ = Φ m,  K⁻ = Φ K,  P⁻ = Φ P Φᵀ + Q       (eq. 18)
-    ν = z - h m⁻,  S = h P⁻ hᵀ + 1,  k = P⁻ hᵀ / S:  m = m⁻ + k ν,  K = K⁻ - k h K⁻,  P = P⁻ - k S kᵀ
+    ν = z - h m⁻,  S = h P⁻ hᵀ + 1,  k = P⁻ hᵀ / S:
+    m = m⁻ + k ν,  K = K⁻ - k h K⁻,  P = P⁻ - k S kᵀ
 
 and −log p(z_1..M, b | a) is exactly the interval factor (the chain's conditionals are its factors):
 per accelerometer row the innovation (h K⁻ a - ν)/√S, folded by Givens rotations into an upper
-triangle on a, and for b the prediction L⁻¹(b - K⁻ a - m⁻) with L Lᵀ = Φ P_M Φᵀ + Q. No inversion
-of Q(1 ms) is ever needed, so no normal equations square the system's ~1e13 condition.
+triangle on a, and for b the prediction L⁻¹(b - K⁻ a - m⁻) with L Lᵀ = Φ P_M Φᵀ + Q. No normal
+equations are formed (they would square the system's ~1e13 condition): rows are only ever whitened
+by a Cholesky factor or folded by rotations.
 
 Recovery is the RTS step conditioned on a (Rauch, Tung & Striebel 1965): with J_i = P_i Φᵀ (P⁻_{i+1})⁻¹,
 G_i = I - J_i Φ, each s_i = A_i a + B_i b + c_i + n_i (n_i independent of a, b; s_{M+1} = b):
@@ -334,23 +336,29 @@ def recover_samples(Phi, Q, H, rows, group_index, z, first, count, step_offset, 
                                zero_v if last else c_s[g, i + 1], zero_m if last else O_s[g, i + 1],
                                A_s[g, i], B_s[g, i], c_s[g, i], O_s[g, i], n, mat)
         for i in range(M):
-            s = first[j] + i
-            for k in range(N_STATE):  # mean = A x_a + B x_b + c
-                g, r = group_of[k], pos_of[k]
-                acc = c_s[g, i, r]
-                for q in range(sizes[g]):
-                    col = group_index[g, q]
-                    acc += A_s[g, i, r, q] * x_anchor[j, col] + B_s[g, i, r, q] * x_anchor[j + 1, col]
-                out_x[s, k] = acc
-            for e in range(pairs.shape[0]):  # [A B] C [A B]ᵀ + Ω, entry (k, l)
-                k, l = pairs[e, 0], pairs[e, 1]
-                g, r, h, t = group_of[k], pos_of[k], group_of[l], pos_of[l]
-                acc = O_s[g, i, r, t] if g == h else 0.0
-                for q in range(sizes[g]):
-                    a1, b1 = group_index[g, q], N_STATE + group_index[g, q]
-                    A_rq, B_rq = A_s[g, i, r, q], B_s[g, i, r, q]
-                    for v in range(sizes[h]):
-                        a2, b2 = group_index[h, v], N_STATE + group_index[h, v]
-                        A_tv, B_tv = A_s[h, i, t, v], B_s[h, i, t, v]
-                        acc += A_rq * (C[a1, a2] * A_tv + C[a1, b2] * B_tv) + B_rq * (C[b1, a2] * A_tv + C[b1, b2] * B_tv)
-                out_cov[s, e] = acc
+            _sample_moments(A_s[:, i], B_s[:, i], c_s[:, i], O_s[:, i], group_index, sizes, group_of, pos_of,
+                            x_anchor[j], x_anchor[j + 1], C, pairs, out_x[first[j] + i], out_cov[first[j] + i])
+
+
+@njit(cache=True)
+def _sample_moments(A, B, c, O, group_index, sizes, group_of, pos_of, x_a, x_b, C, pairs, out_x, out_cov):
+    """One sample's mean A x_a + B x_b + c and covariance entries ([A B] C [A B]ᵀ + Ω)_kl, each
+    group's (A, B, c, Ω) acting on its own states of a and b only."""
+    for k in range(N_STATE):
+        g, r = group_of[k], pos_of[k]
+        acc = c[g, r]
+        for q in range(sizes[g]):
+            acc += A[g, r, q] * x_a[group_index[g, q]] + B[g, r, q] * x_b[group_index[g, q]]
+        out_x[k] = acc
+    for e in range(pairs.shape[0]):
+        k, l = pairs[e, 0], pairs[e, 1]
+        g, r, h, t = group_of[k], pos_of[k], group_of[l], pos_of[l]
+        acc = O[g, r, t] if g == h else 0.0
+        for q in range(sizes[g]):
+            a1, b1 = group_index[g, q], N_STATE + group_index[g, q]
+            A_rq, B_rq = A[g, r, q], B[g, r, q]
+            for v in range(sizes[h]):
+                a2, b2 = group_index[h, v], N_STATE + group_index[h, v]
+                A_tv, B_tv = A[h, t, v], B[h, t, v]
+                acc += A_rq * (C[a1, a2] * A_tv + C[a1, b2] * B_tv) + B_rq * (C[b1, a2] * A_tv + C[b1, b2] * B_tv)
+        out_cov[e] = acc

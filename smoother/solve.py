@@ -1,9 +1,10 @@
 """The smoother from a run: preprocessing, the interval graph, batch or iSAM2, every sample's marginal.
 
-Anchors enter at the forward filter's estimate (the GNSS factors' noise is set there, and batch
-Gauss-Newton starts there); the smoothed anchors' marginals and neighbour cross-covariances come
-from the time-ordered Bayes net at the solution, and every 1 kHz sample from its interval
-(``recovery``). A GNSS-only run is smoothed at its epochs: the same graph, empty intervals.
+Anchors enter at the forward filter's prediction for their epoch, the EKF's own linearisation point
+(the GNSS factors' noise is set there, batch Gauss-Newton starts there, iSAM2 linearises there);
+the smoothed anchors' marginals and neighbour cross-covariances come from the time-ordered Bayes
+net at the solution, and every 1 kHz sample from its interval (``recovery``), in the marginal
+(n, 13) layout. A GNSS-only run is smoothed at its epochs: the same graph, empty intervals.
 """
 
 from __future__ import annotations
@@ -37,6 +38,7 @@ class SmoothRun:
     Attributes:
         solution: the solution table (DESIGN.md): every accelerometer sample, or every GNSS epoch
             of a GNSS-only run. iterations: Gauss-Newton iterations (1 for iSAM2).
+        solver: "batch" or "isam2"; preprocessed: the GNSS preprocessing it used.
         incremental: with iSAM2, its newest-anchor estimate and covariance after every update.
     """
 
@@ -69,23 +71,26 @@ def smooth_run(run: Run, model: StateModel | None = None, solver: str = "batch",
     inputs = filter_inputs(run, pre)
     forward = forward_filter_fast(model, inputs, differences=differences, covariance="marginal")
     layout = interval_layout(inputs)
+    stages = tqdm(total=4, desc="smooth", unit="stage", disable=not progress)
     built = build_interval_graph(model, inputs, anchor_initial=_entry_values(model, forward, layout.anchor_times),
                                  differences=differences, layout=layout)
-    incremental = None
+    stages.update()
+    incremental, graph = None, None
     if solver == "batch":
         values, iterations = gauss_newton(built.graph, built.initial)
-        x_anchor, P_anchor, cross = anchor_solution(built, values)
     else:
         incremental = isam2_interval(built, progress=progress)
-        values, iterations = incremental.values, 1
-        x_anchor, P_anchor, cross = anchor_solution(built, values, incremental.graph)
+        values, iterations, graph = incremental.values, 1, incremental.graph
+    stages.update()
+    x_anchor, P_anchor, cross = anchor_solution(built, values, graph)
+    stages.update()
     if inputs.accel_t_rel_s is None:  # GNSS-only: the anchors are the epochs, the output rate
         t_out, x_out, P_out = layout.anchor_times, x_anchor, marginal_layout(P_anchor)
     else:
         t_out = inputs.accel_t_rel_s
         x_out, P_out = sample_solution(built, x_anchor, P_anchor, cross, t_out.size)
-    if progress:
-        tqdm.write(f"smoothed {t_out.size} samples on {layout.anchor_times.size} anchors ({solver})")
+    stages.update()
+    stages.close()
     status = forward.status.copy()
     status[status == "init"] = "fixed"  # a smoother's early samples already know the first fix
     return SmoothRun(solution_table(pre.t0_s + t_out, x_out, P_out, status), iterations, solver, pre, incremental)
