@@ -23,11 +23,12 @@ import numpy as np
 from kalman_baseline.filter import _events, initial_state
 from kalman_baseline.inputs import FilterInputs
 from phasefusion.measurements import ACCEL_H
-from phasefusion.model import N_STATES, StateModel
+from phasefusion.model import N_STATES, POS, StateModel
 
 from .factors import PhaseMeasurement, double_difference_factor, single_difference_factor
 
 X = gtsam.symbol_shorthand.X
+STEP_TOL_M = 1e-7  # a baseline step that small: the linearisation moves the range by ~(1e-7 m)²/ρ
 
 
 @dataclass
@@ -110,26 +111,20 @@ def build_event_graph(model: StateModel, inputs: FilterInputs, initial_states: n
 
 
 def gauss_newton(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, max_iterations: int = 10,
-                 tolerance: float = 1e-10) -> tuple[gtsam.Values, int]:
+                 step_tol_m: float = STEP_TOL_M) -> tuple[gtsam.Values, int]:
     """Gauss-Newton by hand: linearise, solve (sequential elimination), retract; returns (values, iterations).
 
-    Stops when the error falls by no more than ``tolerance`` (relative): at convergence it
-    jitters by ~1e-9 relative (the solve's rounding on a system of condition ~1e13), so a
-    step that does not lower it is rounding, and the values before it are kept.
+    Converged when no baseline moves by more than ``step_tol_m`` in a step (that step is kept):
+    the baseline is the only state the model is nonlinear in. (The error is no test: summed over
+    the GNSS rows its rounding jitters by ~1e-9 relative, as much as a step of 1e-6 m changes it.)
     """
-    error = graph.error(values)
     for iteration in range(1, max_iterations + 1):
         # QR, not Cholesky: whitened by Q(Δt) of sub-millisecond steps the system's condition is
         # ~1e13, and normal equations would square it
         delta = eliminate_in_time_order(graph, values).optimize()
-        new_values = values.retract(delta)
-        new_error = graph.error(new_values)
-        if new_error > error:
+        values = values.retract(delta)
+        if np.abs(delta.vector().reshape(-1, N_STATES)[:, POS]).max() <= step_tol_m:
             return values, iteration
-        values = new_values
-        if error - new_error <= tolerance * max(error, 1.0):
-            return values, iteration
-        error = new_error
     return values, max_iterations
 
 

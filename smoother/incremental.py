@@ -36,7 +36,7 @@ from tqdm.auto import tqdm
 from kalman_baseline.inputs import FilterInputs
 from phasefusion.model import N_STATES, POS, StateModel
 
-from .graph import X, build_event_graph, eliminate_in_time_order, states
+from .graph import X, build_event_graph, gauss_newton, states
 from .interval import A, IntervalGraph
 
 RELINEARIZE_POS_M = 1e-2
@@ -202,6 +202,6 @@ def isam2_interval(built: IntervalGraph, relinearize: bool = True, lag_epochs: i
     for j in range(J):
         for factor in factors_of.get(j, []):
             graph.add(_as_linear(factor, A(j), gnss[j][1]) if isinstance(factor, gtsam.CustomFactor) else factor)
-    values = built.initial.retract(eliminate_in_time_order(graph, built.initial).optimize())  # linear: one step
+    values, _ = gauss_newton(graph, built.initial)  # linear: the second step only confirms the first
     smoothed = np.array([values.atVector(A(j)) for j in range(J)])
     return IncrementalResult(newest_x, newest_P, smoothed, built.anchor_times, values, graph)
