@@ -41,6 +41,7 @@ _SCHEMA = {
     "accelerometer": {"file": True, "mounting_yaw_deg": False, "theta_deg": False},
     "truth": {"file": True},
     "model": None,  # keys are StateModel's fields, checked there
+    "preprocessing": {"troposphere": False, "ionosphere": False, "dual_frequency_code": False},  # values: there
 }
 _REQUIRED_TABLES = ("reference", "rover", "navigation")
 ACCEL_COLUMNS = ("gps_time_s", "ax_mps2", "ay_mps2")
@@ -82,6 +83,8 @@ class Run:
         theta_deg: a constant θ (East → accelerometer x, CCW) if the run file gives one, else None.
         truth: the truth table (simulated drives), or None.
         model: the model parameters: defaults overridden by the run file's [model].
+        preprocessing: the run file's [preprocessing] options (``gnss.preprocess.PreprocessOptions``
+            fields; e.g. troposphere = "none" for data without one), checked when preprocessing.
     """
 
     path: Path
@@ -95,6 +98,7 @@ class Run:
     theta_deg: float | None
     truth: pd.DataFrame | None
     model: StateModel
+    preprocessing: dict = dataclasses.field(default_factory=dict)
 
     @property
     def frame(self) -> LocalFrame:
@@ -313,4 +317,5 @@ def load_run(path: str | os.PathLike) -> Run:
         theta_deg=theta_deg,
         truth=truth,
         model=model,
+        preprocessing=dict(doc.get("preprocessing", {})),
     )

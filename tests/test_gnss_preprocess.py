@@ -67,7 +67,8 @@ def test_measurement_table_matches_the_truth(paper_clean):
     import pandas as pd
 
     result, meta, folder = paper_clean
-    pre = preprocess(load_run(result.run_toml), PreprocessOptions(troposphere="none"))  # simulated without one
+    # simulated without an atmosphere: nothing to correct (the ionosphere estimate would only add its noise)
+    pre = preprocess(load_run(result.run_toml), PreprocessOptions(troposphere="none", ionosphere="none"))
     truth = pd.read_parquet(folder / "truth.parquet")
     m = pre.measurements[pre.measurements.fixed]
     t_truth = truth.gps_time_s.to_numpy() - meta["t0_gps_s"]

@@ -8,7 +8,7 @@ import pytest
 
 from phasefusion import cli
 from phasefusion.frames import LocalFrame
-from phasefusion.gnss.preprocess import preprocess
+from phasefusion.gnss.preprocess import PreprocessOptions, preprocess
 from phasefusion.gnss.rinex_nav import read_navigation
 from phasefusion.gnss.rinex_obs import read_observations
 from phasefusion.gnss.spp import code_solution
@@ -25,6 +25,11 @@ MIN_SHARE_WITHIN = 0.95
 MAX_HORIZONTAL_OFFSET_M = 1.5e-3
 MAX_VERTICAL_OFFSET_M = 3e-3
 MIN_FIX_RATIO = 0.98
+# RTKLIB's float iono-free static run (pos1-ionoopt=dual-freq, RTKLIB 2.4.3 b34 from Debian) moves
+# its answer by (-10, +18, -21) mm ENU, σ (19, 30, 10) mm in ECEF; our thin-shell fit moves ours
+# by (-3.4, +8.4) mm horizontally (15° mask): the same direction, within RTKLIB's float σ
+IONO_SHIFT_HORIZONTAL_M = (-0.0034, 0.0084)
+ATOL_IONO_SHIFT_M = 1e-3
 
 
 @pytest.fixture(scope="module")
@@ -47,7 +52,7 @@ def test_code_solution_within_5_m_at_every_epoch(run):
 
 def test_epoch_wise_fixed_baseline_against_rtklib_static(run):
     run15 = dataclasses.replace(run, model=run.model.replace(elevation_mask_deg=15.0))  # RTKLIB's -m 15
-    pre = preprocess(run15)
+    pre = preprocess(run15, PreprocessOptions(ionosphere="none"))  # like with like: RTKLIB -p 3 has none
     frame = LocalFrame(run.reference_ecef_m)
     expected = frame.enu_from_ecef(RTKLIB_STATIC_0759_ECEF_M)
     error_enu = pre.epochs[["e_m", "n_m", "u_m"]].to_numpy() - expected
@@ -76,3 +81,13 @@ def test_qc_json_keys(run, capsys, tmp_path):
     assert report["fix_ratio"] >= MIN_FIX_RATIO
     for name in ("skyplot.png", "residuals.png"):
         assert (tmp_path / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_ionosphere_fit_moves_the_baseline_as_rtklib_iono_free_does(run):
+    """The thin shell fitted to the fixed L1 - L2 (24-30 TECU, 1.5 mm/km) moves the mean baseline north-west."""
+    run15 = dataclasses.replace(run, model=run.model.replace(elevation_mask_deg=15.0))
+    means = []
+    for iono in ("none", "geometry-free"):
+        pre = preprocess(run15, PreprocessOptions(ionosphere=iono))
+        means.append(pre.epochs.loc[pre.epochs.fixed, ["e_m", "n_m"]].mean().to_numpy())
+    np.testing.assert_allclose(means[1] - means[0], IONO_SHIFT_HORIZONTAL_M, atol=ATOL_IONO_SHIFT_M)

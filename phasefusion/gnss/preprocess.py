@@ -28,6 +28,7 @@ from .ambiguity import AmbiguityResult, resolve_ambiguities
 from .differences import (WAVELENGTHS_M, PairedEpochs, SingleDifferences, pair_epochs, single_differences,
                           troposphere_difference_m)
 from .ephemeris import MAX_TOE_DISTANCE_S
+from .iono_estimate import apply_ionosphere, fit_ionosphere, ionosphere_design
 from .rinex_nav import read_navigation
 from .rinex_obs import read_observations
 from .slips import detect_slips, tdcp_slips
@@ -47,10 +48,21 @@ class PreprocessOptions:
         troposphere: "height" (eq. (5), the paper, with the elevation-difference term), "full"
             (Saastamoinen at each antenna) or "none" (data without a troposphere).
         dual_frequency_code: ionosphere-free code in the code solution instead of L1 + Klobuchar.
+        ionosphere: "geometry-free" (a thin-shell ionosphere fitted to the run's fixed L1 - L2,
+            removed from both phases; see ``iono_estimate``) or "none".
     """
 
     troposphere: str = "height"
     dual_frequency_code: bool = False
+    ionosphere: str = "geometry-free"
+
+    def __post_init__(self):
+        if self.troposphere not in ("height", "full", "none"):
+            raise ValueError(f"troposphere must be 'height', 'full' or 'none', not {self.troposphere!r}")
+        if self.ionosphere not in ("geometry-free", "none"):
+            raise ValueError(f"ionosphere must be 'geometry-free' or 'none', not {self.ionosphere!r}")
+        if not isinstance(self.dual_frequency_code, bool):
+            raise ValueError(f"dual_frequency_code must be true or false, not {self.dual_frequency_code!r}")
 
 
 @dataclass(frozen=True)
@@ -245,7 +257,15 @@ def _slip_list(sd, detection, amb, ambiguity, fixed, tdcp_cycles, times, t0_s):
     return slips
 
 
-def preprocess(run: Run, options: PreprocessOptions = PreprocessOptions(), progress=None) -> Preprocessed:
+def run_options(run: Run) -> PreprocessOptions:
+    """The run file's [preprocessing] options over the defaults; a bad value names the run file."""
+    try:
+        return PreprocessOptions(**run.preprocessing)
+    except (TypeError, ValueError) as error:
+        raise PhasefusionError(run.path, f"[preprocessing] {error}") from None
+
+
+def preprocess(run: Run, options: PreprocessOptions | None = None, progress=None) -> Preprocessed:
     """Preprocess a run's GNSS data into the measurement table.
 
     Args:
@@ -256,6 +276,7 @@ def preprocess(run: Run, options: PreprocessOptions = PreprocessOptions(), progr
         PhasefusionError: bad or insufficient input, naming the file(s).
     """
     say = progress or (lambda stage: None)
+    options = run_options(run) if options is None else options
     model, frame = run.model, run.frame
     say("read")
     nav = read_navigation(run.navigation)
@@ -307,9 +328,18 @@ def preprocess(run: Run, options: PreprocessOptions = PreprocessOptions(), progr
     h_rover = h_code.copy()
     h_rover[have] = ecef_to_geodetic(frame.ecef_from_enu(baseline[have]))[2]
     dl = troposphere_difference_m(sd, (h_rover - frame.h_m)[sd.epoch], options.troposphere, frame, h_rover[sd.epoch])
-    corrected = sd.phase_cycles * WAVELENGTHS_M + (sd.sat_clock_m - dl)[:, None] - ambiguity * WAVELENGTHS_M
-    ambiguity = _common_clock_on_both_frequencies(corrected, ambiguity, fixed, amb.arc_datum[amb.arc])
-    corrected = sd.phase_cycles * WAVELENGTHS_M + (sd.sat_clock_m - dl)[:, None] - ambiguity * WAVELENGTHS_M
+    uncorrected = sd.phase_cycles * WAVELENGTHS_M + (sd.sat_clock_m - dl)[:, None]
+    datum = amb.arc_datum[amb.arc]
+    ambiguity = _common_clock_on_both_frequencies(uncorrected - ambiguity * WAVELENGTHS_M, ambiguity, fixed, datum)
+    corrected = uncorrected - ambiguity * WAVELENGTHS_M
+    iono_fit = None
+    if options.ionosphere == "geometry-free":
+        design = ionosphere_design(sd.elevation_rad, sd.elevation_ref_rad, sd.azimuth_rad,
+                                   approx_enu[sd.epoch, :2], times[sd.epoch])
+        iono_fit, iono = fit_ionosphere(corrected, fixed & masked, datum, var_phase, design)
+        # L1 and L2 now differ by another constant per datum: share τ again
+        ambiguity = _common_clock_on_both_frequencies(apply_ionosphere(corrected, iono), ambiguity, fixed, datum)
+        corrected = apply_ionosphere(uncorrected - ambiguity * WAVELENGTHS_M, iono)
     baseline, baseline_sigma = epoch_baselines(sd, corrected, var_phase, fixed & masked, paired.n)
 
     slips = _slip_list(sd, detection, amb, ambiguity, fixed, tdcp_cycles, times, paired.t0_s)
@@ -318,6 +348,7 @@ def preprocess(run: Run, options: PreprocessOptions = PreprocessOptions(), progr
     epochs = _epoch_table(paired, sd, baseline, baseline_sigma, amb, fixed & masked)
     facts = _facts(rover, reference, paired, sd, epochs, slips, detection, enough, no_ephemeris,
                    reference_code_offset, nav)
+    facts["ionosphere"] = None if iono_fit is None else dataclasses.asdict(iono_fit)
     return Preprocessed(measurements, epochs, slips, facts, paired.t0_s, frame)
 
 

@@ -255,6 +255,8 @@ def _write_files(folder, plan, eph, sims, setups, accel, frame, t0_s, options, b
     run["truth"] = {"file": "truth.parquet"}
     if plan.model_overrides:
         run["model"] = plan.model_overrides
+    if not plan.atmosphere.enabled:  # nothing to correct: a correction would only add its own error
+        run["preprocessing"] = {"troposphere": "none", "ionosphere": "none"}
     header = (f"# Simulated run: scenario {scenario}, seed {seed}, {duration:g} s (phasefusion {__version__}).\n"
               "# Truth in truth.parquet; injected slips, outages and true parameters in meta.json.\n")
     (folder / "run.toml").write_text(header + tomli_w.dumps(run))
