@@ -107,10 +107,10 @@ def _figures(out: Path, solutions: dict, truth, pre: Preprocessed, tuning) -> li
                  "and fixed satellites per epoch, epochs without a fix shaded."))
     if tuning is not None:
         made.append((F.structure_function(tuning, out),
-                     "Fig. 1 analogue: structure functions Q̂(τ) (eq. 14) of the accelerometers rotated to E/N and of "
-                     "the GNSS-only vertical acceleration with their random-walk fits (α), and the Gauss–Markov fit "
-                     "(eq. 16), identified on this run as `phasefusion tune` does. The estimators used the run's "
-                     "model, not these values."))
+                     "Fig. 1 analogue: structure functions Q̂(τ) (eq. 14) of the GNSS-only acceleration (E, N, U) with "
+                     "their random-walk fits (α) and of the accelerometers rotated to E/N (shown, not fitted), and "
+                     "the Gauss–Markov fit (eq. 16), identified on this run as `phasefusion tune` does; the "
+                     "estimators used the model named in the run facts."))
     sky, residuals = F.sky_plot(pre, out)
     made.append((sky, "Sky plot of the rover's satellites (elevation, azimuth); × where a slip was found."))
     made.append((residuals, "Per-satellite residuals of fixed L1 single differences against the epoch-wise "

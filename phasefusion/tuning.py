@@ -1,15 +1,23 @@
 """Process-noise identification (paper eq. 13-16, Fig. 1), shared by both estimators.
 
-α, the acceleration random walk's density per axis: the structure function of a measured
-acceleration against lag τ (eq. 14),
+α, the acceleration random walk's density per axis: the structure function of an acceleration
+against lag τ (eq. 14),
 
     Q̂(τ) = mean_i (a(i) - a(i + τ))²,
 
-grows as α τ for a random walk (eq. 13), on top of a constant 2σ² from white measurement noise;
-α is the slope of a weighted straight-line fit over short lags. The horizontal axes use the
-accelerometers rotated into East/North (eq. 1): their structure function also contains the
-low-frequency part, 2σ_lf²(1 - e^{-Bτ}), which is removed with the Gauss-Markov fit below; the
-vertical axis, which no accelerometer senses, uses the GNSS-only acceleration.
+grows as α τ for a random walk (eq. 13), on top of a constant from white measurement noise; α is
+the slope of a weighted straight-line fit. The random walk is the model of r̈ itself (eq. 15), so
+α is fitted to the GNSS-only acceleration (the paper's red curve in Fig. 1) on every axis, over
+lags from the Savitzky-Golay window (below it the GNSS-only acceleration is smoothed) to the
+Gauss-Markov time constant 1/B (at least eight windows): the time scale on which the filter splits
+what the accelerometer measures between r̈ and a_lf, and so the scale on which the random walk has
+to be honest. Vehicle motion is jerk-limited — its Q̂ grows as τ² at short lags and levels off
+after a manoeuvre's length — so a fit at millisecond lags would give an α a hundred times too
+small and an overconfident filter (measured: speed coverage 0.85 instead of 0.95 on `paper`),
+and a fit past the level gives a slope near zero (the vertical axis of `paper`): the fit ends at
+Q̂'s peak, but not before four windows.
+The accelerometers' own structure functions (rotated into East/North, eq. 1; the green curve)
+are kept for the plot; they measure r̈ - a_lf, not r̈.
 
 B and σ_lf, the Gauss-Markov rate and standard deviation (eq. 15-16): the difference between the
 GNSS-only acceleration and the accelerometer (both through the same filter) is a_lf plus noise; its
@@ -25,6 +33,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import pandas as pd
 from scipy import integrate, optimize, signal
 
 from .gnss.preprocess import Preprocessed
@@ -32,8 +41,9 @@ from .measurements import rotate_accelerometer
 from .model import StateModel
 
 SAVGOL_WINDOW_S = 0.5
-ALPHA_LAGS_S = (0.005, 0.5)  # the accelerometer's structure function: short lags, nearly linear
-ALPHA_LAGS_GNSS_S = (1.0, 6.0)  # the GNSS-only acceleration is smoothed over 0.5 s: lags beyond it
+ACCEL_LAGS_S = (0.005, 0.5)  # the accelerometers' structure functions, for the plot
+MAX_ALPHA_LAGS_WINDOWS = 8  # lags looked at: up to 1/B, at least eight Savitzky-Golay windows (4 s)
+MIN_ALPHA_LAGS_WINDOWS = 4  # and fitted up to Q̂'s peak, at least four windows (2 s)
 N_LAGS = 40
 MAX_GM_LAG_FRACTION = 0.1  # autocorrelation lags up to a tenth of the run
 
@@ -53,10 +63,16 @@ class Tuning:
     lf_sigma_mps2: float
     structure: dict
     autocorrelation: tuple
+    phase_sigma_m: tuple = None  # (a, b) of σ² = a² + b²/sin²(el) per receiver, or None: left as it was
+    accel_sigma_mps2: float = None  # the accelerometers' white noise, or None: left as it was
 
     def apply(self, model: StateModel) -> StateModel:
+        changes = {} if self.phase_sigma_m is None else dict(phase_sigma_m=self.phase_sigma_m[0],
+                                                              phase_sigma_elev_m=self.phase_sigma_m[1])
+        if self.accel_sigma_mps2 is not None:
+            changes["accel_sigma_mps2"] = self.accel_sigma_mps2
         return model.replace(accel_rw_psd_m2ps5=tuple(self.alpha_m2ps5), lf_rate_per_s=self.lf_rate_per_s,
-                             lf_sigma_mps2=self.lf_sigma_mps2)
+                             lf_sigma_mps2=self.lf_sigma_mps2, **changes)
 
 
 def structure_function(a: np.ndarray, dt_s: float, lags_s) -> tuple[np.ndarray, np.ndarray]:
@@ -98,6 +114,82 @@ def fit_gauss_markov(lags_s, r, min_lag_s: float = 0.0) -> tuple[float, float]:
     (B, var), _ = optimize.curve_fit(lambda t, b, s2: s2 * np.exp(-b * t), lags_s[use], r[use],
                                      p0=start, bounds=([1e-4, 0.0], [100.0, np.inf]))
     return float(B), float(var)
+
+
+PHASE_NOISE_ITERATIONS = 4  # reweighting converges in two or three; one more for margin
+
+
+def _epoch_fit_residuals(y, los, freq, var, epoch):
+    """Weighted least-squares residuals and leverages of each epoch's rows on [baseline, one τ per frequency].
+
+    Epochs with the same number of rows are solved together (stacked normal equations).
+    """
+    residual, leverage = np.empty_like(y), np.empty_like(y)
+    order = np.argsort(epoch, kind="stable")
+    starts = np.flatnonzero(np.r_[True, np.diff(epoch[order]) != 0])
+    sizes = np.diff(np.r_[starts, order.size])
+    for size in np.unique(sizes):
+        rows = order[starts[sizes == size][:, None] + np.arange(size)]  # (epochs, size)
+        A = np.concatenate([-los[rows], (freq[rows] == 1)[..., None], (freq[rows] == 2)[..., None]], axis=2)
+        w = 1.0 / np.sqrt(var[rows])
+        Aw, yw = A * w[..., None], y[rows] * w
+        N = np.einsum("eki,ekj->eij", Aw, Aw) + 1e-12 * np.eye(5)  # an epoch of one frequency: τ₂ unused
+        x = np.linalg.solve(N, np.einsum("eki,ek->ei", Aw, yw)[..., None])[..., 0]
+        residual[rows] = y[rows] - np.einsum("eki,ei->ek", A, x)
+        leverage[rows] = np.einsum("eki,eki->ek", Aw, np.linalg.solve(N, np.swapaxes(Aw, 1, 2)).swapaxes(1, 2))
+    return residual, leverage
+
+
+NOISE_LAGS = 4  # the accelerometer's structure function at 1-4 samples, extrapolated to lag 0
+
+
+def accelerometer_noise(a: np.ndarray) -> float:
+    """σ of an accelerometer axis's white noise: eq. (14) at lag → 0 is 2σ² (the motion adds nothing there).
+
+    Q̂ at the first few lags is fitted by a straight line and read at lag 0, so what the motion
+    adds within a few milliseconds does not count as noise.
+    """
+    k = np.arange(1, NOISE_LAGS + 1)
+    q = np.array([np.mean((a[j:] - a[:-j]) ** 2) for j in k])
+    intercept = np.polyfit(k, q, 1)[1]
+    return float(np.sqrt(max(intercept, 0.0) / 2.0))
+
+
+def phase_noise(pre: Preprocessed) -> tuple[float, float]:
+    """(a, b) of one receiver's phase noise σ²(el) = a² + b²/sin²(el), m, from the fixed residuals.
+
+    Each fixed epoch's L1 and L2 single differences (ambiguities removed) are fitted by weighted
+    least squares with the baseline and one τ per frequency; a residual's expectation is
+    E[r²] = σ²(1 - h) with h its leverage, so r²/(1 - h) is regressed on [1, 1/sin²(el)] without
+    negative coefficients, and the weights are renewed from the fit until it settles (a
+    reweighted variance-component estimate). A single difference carries twice one receiver's
+    variance. What the residuals hold beyond thermal noise (multipath, what is left of the
+    atmosphere differently at each satellite) counts as measurement noise; what all satellites
+    share moves the baseline and does not show here.
+    """
+    m = pre.measurements
+    keep = (m.fixed & pre.epochs.fixed.to_numpy()[m.epoch.to_numpy()]).to_numpy()
+    rows = m[keep]
+    epoch = rows.epoch.to_numpy()
+    enough = np.bincount(epoch)[epoch] > 8  # degrees of freedom left after five parameters
+    rows, epoch = rows[enough], epoch[enough]
+    base = pre.epochs[["e_m", "n_m", "u_m"]].to_numpy()[epoch]
+    sat_rov = rows[["sat_rov_e_m", "sat_rov_n_m", "sat_rov_u_m"]].to_numpy()
+    sat_ref = rows[["sat_ref_e_m", "sat_ref_n_m", "sat_ref_u_m"]].to_numpy()
+    # linearised at the epoch-wise baseline: y = phase - h(baseline) = los-projected correction + τ
+    y = rows.phase_m.to_numpy() - (np.linalg.norm(sat_rov - base, axis=1) - np.linalg.norm(sat_ref, axis=1))
+    los = (sat_rov - base) / np.linalg.norm(sat_rov - base, axis=1)[:, None]
+    freq = rows.freq.to_numpy()
+    inv_sin2 = 1.0 / np.sin(rows.elevation_rad.to_numpy()) ** 2
+    design = np.column_stack([np.ones_like(inv_sin2), inv_sin2])
+    var = rows.sigma_m.to_numpy() ** 2
+    for _ in range(PHASE_NOISE_ITERATIONS):
+        residual, h = _epoch_fit_residuals(y, los, freq, var, epoch)
+        r2 = residual**2 / np.maximum(1.0 - h, 1e-6)
+        sw = 1.0 / var  # relative weights: the squared residual's spread grows with its variance
+        (c0, c1), _ = optimize.nnls(design * sw[:, None], r2 * sw)
+        var = np.maximum(design @ (c0, c1), 1e-12)
+    return float(np.sqrt(c0 / 2.0)), float(np.sqrt(c1 / 2.0))
 
 
 def gnss_acceleration(pre: Preprocessed):
@@ -146,26 +238,23 @@ def identify(pre: Preprocessed, accel_t_rel_s, ax_mps2, ay_mps2, theta_rad) -> T
         B, var = fit_gauss_markov(lags[keep], r[keep], min_lag_s=SAVGOL_WINDOW_S)
     sigma_lf = float(np.sqrt(var))
 
-    lag_grid = np.geomspace(*ALPHA_LAGS_S, N_LAGS)
+    alpha_lags = np.geomspace(SAVGOL_WINDOW_S, max(1.0 / B, MAX_ALPHA_LAGS_WINDOWS * SAVGOL_WINDOW_S), N_LAGS)
     structure, alpha = {}, []
-    for name, a in (("east", a_e), ("north", a_n)):
-        tau, q = structure_function(a, dt_a, lag_grid)
-        lf = 2.0 * var * (1.0 - np.exp(-B * tau))  # the low-frequency part the sensor misses
-        value, c = fit_random_walk(tau, q, lf)
-        if value <= 0:
-            # an AC-coupled sensor's low-frequency part is not independent of the motion (it is the
-            # motion's low-pass), and subtracting it overshoots: fit the structure function as it
-            # is, as the paper does for its Fig. 1
-            lf = np.zeros_like(tau)
-            value, c = fit_random_walk(tau, q)
+    for j, name in enumerate(("east", "north", "up")):
+        tau, q = structure_function(a_g[:, j], dt_g, alpha_lags)  # eq. (14) on the GNSS-only r̈
+        # a manoeuvre's acceleration decorrelates after its length and Q̂ levels off there: the
+        # random walk is fitted to the rise, up to Q̂'s peak
+        top = max(int(np.argmax(q)), int(np.searchsorted(tau, MIN_ALPHA_LAGS_WINDOWS * SAVGOL_WINDOW_S)))
+        value, c = fit_random_walk(tau[: top + 1], q[: top + 1])
         alpha.append(value)
-        structure[name] = (tau, q, c + value * tau + lf)
-    tau, q = structure_function(a_g[:, 2], dt_g, np.geomspace(*ALPHA_LAGS_GNSS_S, N_LAGS))
-    value, c = fit_random_walk(tau, q)
-    alpha.append(value)
-    structure["up"] = (tau, q, c + value * tau)
+        structure[name] = (tau[: top + 1], q[: top + 1], c + value * tau[: top + 1])
+    for name, a in (("east", a_e), ("north", a_n)):
+        tau, q = structure_function(a, dt_a, np.geomspace(*ACCEL_LAGS_S, N_LAGS))
+        structure[f"{name} accelerometer"] = (tau, q, None)
     fitted = var * np.exp(-B * lags)
-    return Tuning(tuple(max(a, 1e-6) for a in alpha), B, sigma_lf, structure, (lags, r, fitted))
+    accel_sigma = float(np.sqrt(np.mean([accelerometer_noise(a) ** 2 for a in (a_e, a_n)])))
+    return Tuning(tuple(max(a, 1e-6) for a in alpha), B, sigma_lf, structure, (lags, r, fitted),
+                  phase_noise(pre), accel_sigma)
 
 
 def write_plots(tuning: Tuning, folder) -> list:
@@ -181,12 +270,19 @@ def write_plots(tuning: Tuning, folder) -> list:
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
-    for (name, (tau, q, fit)), color in zip(tuning.structure.items(), ("tab:green", "tab:blue", "tab:red")):
-        axes[0].loglog(tau, q, ".", color=color, label=f"{name}: Q̂(τ)")
-        axes[0].loglog(tau, fit, "-", color=color, lw=1, label=f"{name}: fit, α = {tuning.alpha_m2ps5['enu'.index(name[0])]:.3g} m²/s⁵")
+    colors = {"east": "tab:red", "north": "tab:orange", "up": "tab:purple"}
+    for name, (tau, q, fit) in tuning.structure.items():
+        axis = name.split()[0]
+        if fit is None:  # an accelerometer's curve (the paper's green one): shown, not fitted
+            axes[0].loglog(tau, q, "x", ms=3, color="tab:green" if axis == "east" else "tab:olive",
+                           label=f"{name}: Q̂(τ)")
+            continue
+        axes[0].loglog(tau, q, ".", color=colors[axis], label=f"{name}, GNSS-only: Q̂(τ)")
+        axes[0].loglog(tau, fit, "-", color=colors[axis], lw=1,
+                       label=f"{name}: fit, α = {tuning.alpha_m2ps5['enu'.index(axis[0])]:.3g} m²/s⁵")
     axes[0].set_xlabel("lag τ (s)")
     axes[0].set_ylabel("Q̂(τ) = mean (a(i) − a(i+τ))²  (m²/s⁴)")
-    axes[0].set_title("Structure functions, eq. (14): accelerometer (E, N), GNSS-only (U)")
+    axes[0].set_title("Structure functions, eq. (14): GNSS-only (fitted) and accelerometers")
     axes[0].legend(fontsize=7)
     lags, r, fitted = tuning.autocorrelation
     axes[1].plot(lags, r, ".", label="R̂(τ), GNSS-only − accelerometer")

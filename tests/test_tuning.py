@@ -9,8 +9,8 @@ from phasefusion import cli
 from phasefusion.gnss.preprocess import PreprocessOptions, preprocess
 from phasefusion.run import load_run, read_model_file
 from phasefusion.sim.scenarios import MODEL_SCENARIO_PARAMETERS
-from phasefusion.tuning import (autocorrelation, fit_gauss_markov, fit_random_walk, identify,
-                                structure_function)
+from phasefusion.tuning import (accelerometer_noise, autocorrelation, fit_gauss_markov, fit_random_walk, identify,
+                                phase_noise, structure_function)
 
 from .simruns import simulated
 
@@ -19,6 +19,8 @@ RTOL_B_SYNTHETIC = 0.10
 RTOL_ALPHA = 0.20  # the bound, on the median over seeds
 RTOL_TIME_CONSTANT = 0.30
 RTOL_AGAINST_REALISATION = 0.15  # tune's time constant vs the same fit on the true a_lf
+RTOL_NOISE = 0.02  # 60 000 samples: the variance's own scatter is 0.6 %
+RTOL_PHASE_NOISE = 0.05  # 30 s of 20 Hz residuals; measured within 2.2 % on seeds 800-802
 
 
 def test_structure_function_of_a_random_walk():
@@ -49,7 +51,7 @@ def test_gauss_markov_fit_of_an_ar1_process():
 
 @pytest.mark.slow
 def test_tune_recovers_the_model_scenario(tmp_path_factory):
-    alphas, time_constants = [], []
+    alphas, time_constants, accel_sigmas = [], [], []
     for seed in range(8):
         result, meta, folder = simulated(tmp_path_factory, "model", 700 + seed, duration_s=120.0)
         run = load_run(result.run_toml)
@@ -58,6 +60,7 @@ def test_tune_recovers_the_model_scenario(tmp_path_factory):
         tuning = identify(pre, inputs.accel_t_rel_s, run.accel.ax_mps2, run.accel.ay_mps2, inputs.theta_rad)
         alphas.append(tuning.alpha_m2ps5)
         time_constants.append(1 / tuning.lf_rate_per_s)
+        accel_sigmas.append(tuning.accel_sigma_mps2)
         # the estimate follows the realised process: the same fit on the true a_lf agrees
         truth = pd.read_parquet(folder / "truth.parquet")
         alf = truth[["alf_e_mps2", "alf_n_mps2"]].to_numpy()[::50]
@@ -72,6 +75,7 @@ def test_tune_recovers_the_model_scenario(tmp_path_factory):
     np.testing.assert_allclose(np.median(alphas, axis=0), true_alpha, rtol=RTOL_ALPHA)
     true_tc = 1 / MODEL_SCENARIO_PARAMETERS["lf_rate_per_s"]
     assert np.median(time_constants) == pytest.approx(true_tc, rel=RTOL_TIME_CONSTANT)
+    assert np.median(accel_sigmas) == pytest.approx(MODEL_SCENARIO_PARAMETERS["accel_sigma_mps2"], rel=RTOL_NOISE)
 
 
 def test_tune_command_writes_a_model_the_filter_takes(tmp_path_factory, tmp_path, capsys):
@@ -84,3 +88,21 @@ def test_tune_command_writes_a_model_the_filter_takes(tmp_path_factory, tmp_path
     assert cli.main(["filter", str(result.run_toml), "--out", str(tmp_path / "sol.csv"), "--model",
                      str(model_path)]) == 0
     assert "wrote" in capsys.readouterr().out
+
+
+def test_phase_noise_from_the_residuals_recovers_the_simulated_elevation_model(tmp_path_factory):
+    result, meta, folder = simulated(tmp_path_factory, "model", 800)
+    pre = preprocess(load_run(result.run_toml), PreprocessOptions(troposphere="none"))
+    a, b = phase_noise(pre)
+    # the model scenario's phases carry exactly the model's σ² = a² + b²/sin²(el) per receiver
+    model = load_run(result.run_toml).model
+    assert a == pytest.approx(model.phase_sigma_m, rel=RTOL_PHASE_NOISE)
+    assert b == pytest.approx(model.phase_sigma_elev_m, rel=RTOL_PHASE_NOISE)
+
+
+def test_accelerometer_noise_is_the_structure_functions_intercept():
+    rng = np.random.default_rng(9)
+    dt, sigma = 1e-3, 0.02
+    t = np.arange(0.0, 60.0, dt)
+    motion = 1.5 * np.sin(2 * np.pi * t / 7.0) + np.cumsum(np.sqrt(0.5 * dt) * rng.standard_normal(t.size))
+    assert accelerometer_noise(motion + sigma * rng.standard_normal(t.size)) == pytest.approx(sigma, rel=RTOL_NOISE)
