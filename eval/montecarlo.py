@@ -17,6 +17,7 @@ a folder the workers see under the same path (a shared file system).
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
 import math
 import os
@@ -51,9 +52,21 @@ def result_path(out_dir: str | os.PathLike, seed: int) -> Path:
     return Path(out_dir) / "runs" / f"seed-{seed}.json"
 
 
-def _identity(scenario: str, duration_s: float, estimators) -> dict:
+def _identity(scenario: str, duration_s: float, estimators, model: dict | None = None) -> dict:
     """What makes two results members of the same Monte Carlo (the number of runs does not)."""
-    return {"scenario": scenario, "duration_s": float(duration_s), "estimators": list(estimators)}
+    identity = {"scenario": scenario, "duration_s": float(duration_s), "estimators": list(estimators)}
+    if model is not None:
+        identity["model"] = model
+    return identity
+
+
+def model_table(path) -> dict:
+    """A model file (as ``tune`` writes it) as a JSON-able table of every parameter; bad files name themselves."""
+    from phasefusion.run import read_model_file
+
+    model = read_model_file(path)
+    return {name: (list(value) if isinstance(value, tuple) else value)
+            for name, value in dataclasses.asdict(model).items()}
 
 
 def read_result(path: str | os.PathLike, scenario: str, seed: int, duration_s: float, estimators) -> dict | None:
@@ -72,15 +85,6 @@ def read_result(path: str | os.PathLike, scenario: str, seed: int, duration_s: f
     return result
 
 
-def _troposphere(meta: dict) -> str:
-    """eq. (5)'s height correction where the simulated sky has a troposphere; none where it has none.
-
-    The model scenario switches the atmosphere off; correcting a delay that is not there puts a
-    bias of centimetres into the height (k=2 coverage of u_m 0.56 instead of 0.96, 20 s runs).
-    """
-    return "height" if meta["atmosphere"]["enabled"] else "none"
-
-
 def _scratch_root() -> str | None:
     """Inside a Dask worker its own folder (removed by Dask even if the worker is killed), else the temp dir."""
     try:
@@ -91,27 +95,28 @@ def _scratch_root() -> str | None:
         return None
 
 
-def _solve(name: str, run, pre):
+def _solve(name: str, run, pre, model):
     if name == "filter":
         from kalman_baseline.solve import filter_run
 
-        return filter_run(run, pre=pre).solution
+        return filter_run(run, model, pre=pre).solution
     from smoother.solve import smooth_run
 
-    return smooth_run(run, pre=pre, solver=name).solution
+    return smooth_run(run, model, pre=pre, solver=name).solution
 
 
-def _facts(meta: dict, pre, samples: int, troposphere: str) -> dict:
+def _facts(meta: dict, pre, samples: int, options) -> dict:
     facts = pre.facts
     return {"phasefusion_version": __version__, "samples": samples, "gnss_epochs": int(facts["epochs"]),
             "gnss_epochs_used": int(facts["epochs_used"]), "satellites": len(facts["satellites"]),
             "fix_ratio": float(facts["fix_ratio"]), "slips_found": len(facts["slips"]),
-            "slips_injected": len(meta["slips"]), "troposphere": troposphere,
+            "slips_injected": len(meta["slips"]), "troposphere": options.troposphere,
+            "ionosphere": options.ionosphere,
             "gnss_rate_hz": float(meta["gnss_rate_hz"]), "t0_gps_s": float(meta["t0_gps_s"])}
 
 
 def run_seed(scenario: str, seed: int, duration_s: float | None, out_dir: str | os.PathLike,
-             estimators=DEFAULT_ESTIMATORS, overwrite: bool = True) -> Path:
+             estimators=DEFAULT_ESTIMATORS, overwrite: bool = True, model: dict | None = None) -> Path:
     """Simulate one seed, preprocess once, run the estimators, score them against the truth.
 
     Args:
@@ -122,6 +127,8 @@ def run_seed(scenario: str, seed: int, duration_s: float | None, out_dir: str | 
         estimators: any of "filter", "batch", "isam2".
         overwrite: False returns an existing complete result untouched (a task re-run after its
             worker died, when the first run had already finished).
+        model: every model parameter (``model_table``), e.g. tuned once on a calibration drive, for
+            every seed; None: the simulated run's own.
 
     Returns:
         The path of the result file: {"format", "scenario", "seed", "duration_s", "estimators":
@@ -129,8 +136,8 @@ def run_seed(scenario: str, seed: int, duration_s: float | None, out_dir: str | 
         "worker": {"host", "pid"}}.
     """
     from eval.metrics import against_truth
-    from phasefusion.gnss.preprocess import PreprocessOptions, preprocess
-    from phasefusion.run import load_run
+    from phasefusion.gnss.preprocess import preprocess, run_options
+    from phasefusion.run import load_run, model_from_table
     from phasefusion.sim.simulate import SimulationOptions, simulate
 
     duration_s = float(SCENARIOS[scenario][1] if duration_s is None else duration_s)
@@ -152,18 +159,20 @@ def run_seed(scenario: str, seed: int, duration_s: float | None, out_dir: str | 
         meta = json.loads((folder / "meta.json").read_text(encoding="utf-8"))
         lap("simulate")
         run = load_run(simulated.run_toml)
-        troposphere = _troposphere(meta)
-        pre = preprocess(run, PreprocessOptions(troposphere=troposphere))
+        # the run file says what to correct: a simulated sky without atmosphere asks for nothing
+        options = run_options(run)
+        pre = preprocess(run, options)
         lap("preprocess")
+        state_model = run.model if model is None else model_from_table("the Monte Carlo's model", model)
         for name in estimators:
-            solution = _solve(name, run, pre)
+            solution = _solve(name, run, pre, state_model)
             lap(name)
             metrics[name] = against_truth(solution, run.truth, source=f"{scenario} seed {seed} {name}")
             lap(f"{name}_metrics")
         samples = metrics[estimators[0]]["samples"]
     timings["total"] = time.perf_counter() - start
     result = {"format": RESULT_FORMAT, "scenario": scenario, "seed": seed, "duration_s": duration_s,
-              "estimators": metrics, "timings_s": timings, "facts": _facts(meta, pre, samples, troposphere),
+              "estimators": metrics, "timings_s": timings, "facts": _facts(meta, pre, samples, options),
               "worker": {"host": platform.node(), "pid": os.getpid()}}
     target.parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(target) as tmp:
@@ -248,14 +257,14 @@ def _start_folder(out: Path, identity: dict, resume: bool) -> None:
         tmp.write_text(json.dumps({"format": CONFIG_FORMAT, **identity}, indent=1) + "\n", encoding="utf-8")
 
 
-def _run_all(client, todo, scenario, duration, out, estimators, progress, runs, done) -> dict:
+def _run_all(client, todo, scenario, duration, out, estimators, progress, runs, done, model) -> dict:
     """Submit one task per seed and read each result as it lands; returns {seed: error} of the failed."""
     from distributed import as_completed
     from tqdm.auto import tqdm
 
     token = os.urandom(4).hex()  # two Monte Carlos on one scheduler must not share task keys
     futures = [client.submit(run_seed, scenario, seed, duration, str(out), estimators, overwrite=False,
-                             pure=False, key=f"seed-{seed}-{scenario}-{token}") for seed in todo]
+                             model=model, pure=False, key=f"seed-{seed}-{scenario}-{token}") for seed in todo]
     seed_of = {future.key: seed for future, seed in zip(futures, todo)}
     pending = as_completed(futures)
     del futures  # as_completed holds each future only until it is yielded
@@ -284,7 +293,7 @@ def _run_all(client, todo, scenario, duration, out, estimators, progress, runs, 
 def montecarlo(scenario: str, runs: int, out_dir: str | os.PathLike, duration_s: float | None = None,
                scheduler: str | None = None, workers: int | None = None, resume: bool = False,
                estimators=DEFAULT_ESTIMATORS, progress: bool = True,
-               connect_timeout_s: float = CONNECT_TIMEOUT_S) -> dict:
+               connect_timeout_s: float = CONNECT_TIMEOUT_S, model_file=None) -> dict:
     """Monte Carlo of seeds 0 … runs−1 of a scenario, as Dask tasks; the summary dict (also summary.json).
 
     Args:
@@ -298,13 +307,15 @@ def montecarlo(scenario: str, runs: int, out_dir: str | os.PathLike, duration_s:
         estimators: any of "filter", "batch", "isam2".
         progress: a progress bar over the runs.
         connect_timeout_s: how long to try reaching ``scheduler``.
+        model_file: a model file for every seed (as ``tune`` writes it); None: each run's own model.
 
     Raises:
         PhasefusionError: bad arguments, an unreachable scheduler, or a folder of another Monte Carlo.
     """
     duration, estimators = _checked_arguments(scenario, runs, duration_s, workers, estimators)
     out = Path(out_dir).resolve()
-    identity = _identity(scenario, duration, estimators)
+    model = None if model_file is None else model_table(model_file)
+    identity = _identity(scenario, duration, estimators, model)
     _check_folder(out, identity, resume)
     done = {}
     if resume:
@@ -319,7 +330,7 @@ def montecarlo(scenario: str, runs: int, out_dir: str | os.PathLike, duration_s:
     if todo:  # nothing to run: no cluster started, no scheduler contacted
         with _client(scheduler, workers, connect_timeout_s) as (client, where):
             _start_folder(out, identity, resume)
-            failed = _run_all(client, todo, scenario, duration, out, estimators, progress, runs, done)
+            failed = _run_all(client, todo, scenario, duration, out, estimators, progress, runs, done, model)
     else:
         _start_folder(out, identity, resume)
     execution = dict(where, wall_s=time.perf_counter() - start, submitted=len(todo), skipped=skipped)
@@ -416,6 +427,7 @@ def add_montecarlo_parser(subparsers):
     parser.add_argument("--resume", action="store_true", help="skip seeds whose result file is complete")
     parser.add_argument("--estimators", default=",".join(DEFAULT_ESTIMATORS), metavar="LIST",
                         help=f"comma-separated, of {','.join(ESTIMATORS)} [{','.join(DEFAULT_ESTIMATORS)}]")
+    parser.add_argument("--model", metavar="FILE", help="model parameters for every seed (as `tune` writes them)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.set_defaults(handler=cmd_montecarlo)
     return parser
@@ -425,7 +437,8 @@ def cmd_montecarlo(args) -> int:
     """Run the Monte Carlo and print its headline figures; 0, or 1 when a seed failed (a bug)."""
     estimators = [name.strip() for name in args.estimators.split(",") if name.strip()]
     summary = montecarlo(args.scenario, args.runs, args.out, duration_s=args.duration, scheduler=args.scheduler,
-                         workers=args.workers, resume=args.resume, estimators=estimators, progress=not args.quiet)
+                         workers=args.workers, resume=args.resume, estimators=estimators, progress=not args.quiet,
+                         model_file=args.model)
     execution = summary["execution"]
     print(f"runs      {summary['completed']} of {summary['runs']} complete ({execution['skipped']} resumed, "
           f"{execution['submitted']} run on {execution['scheduler'] or 'no cluster'} in {execution['wall_s']:.1f} s)")

@@ -8,6 +8,7 @@ for the traceback). Warnings print as ``phasefusion: warning: ...``.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import sys
@@ -86,13 +87,16 @@ def _cmd_qc(args) -> int:
     """Preprocess a run's GNSS data and report its quality."""
     from tqdm.auto import tqdm
 
-    from .gnss.preprocess import STAGES, PreprocessOptions, preprocess
+    from .gnss.preprocess import STAGES, preprocess, run_options
     from .gnss.qc import summary, write_plots
     from .run import load_run
 
     run = load_run(args.run)
+    options = run_options(run)
+    if args.troposphere is not None:
+        options = dataclasses.replace(options, troposphere=args.troposphere)
     with tqdm(total=len(STAGES), desc="qc", unit="stage", disable=args.json or args.quiet, leave=False) as bar:
-        pre = preprocess(run, PreprocessOptions(troposphere=args.troposphere), progress=lambda s: bar.update())
+        pre = preprocess(run, options, progress=lambda s: bar.update())
     facts = summary(pre)
     plots = [str(p) for p in write_plots(pre, args.plots)] if args.plots else []
     if args.json:
@@ -173,13 +177,19 @@ def _cmd_tune(args) -> int:
     inputs = filter_inputs(run, pre)
     tuning = identify(pre, inputs.accel_t_rel_s, run.accel.ax_mps2, run.accel.ay_mps2, inputs.theta_rad)
     model = tuning.apply(run.model)
-    comment = (f"identified by phasefusion tune from {run.path.name}: structure function (eq. 14) for alpha, "
-               f"autocorrelation of GNSS-only minus accelerometer for B and sigma_lf")
+    comment = (f"identified by phasefusion tune from {run.path.name}: structure function (eq. 14) of the "
+               f"GNSS-only acceleration for alpha,\nautocorrelation of GNSS-only minus accelerometer for B and "
+               f"sigma_lf, fixed phase residuals for phase_sigma_m and phase_sigma_elev_m,\nthe accelerometers' structure function at lag 0 for accel_sigma_mps2")
     path = write_model_file(model, args.out, comment=comment)
     a = tuning.alpha_m2ps5
     print(f"alpha      E {a[0]:.4g}, N {a[1]:.4g}, U {a[2]:.4g} m²/s⁵ (acceleration random walk, eq. 13)")
     print(f"B          {tuning.lf_rate_per_s:.4g} 1/s (time constant {1 / tuning.lf_rate_per_s:.3g} s), "
           f"sigma_lf {tuning.lf_sigma_mps2:.4g} m/s² (eq. 16)")
+    if tuning.phase_sigma_m is not None:
+        print(f"phase      {1e3 * tuning.phase_sigma_m[0]:.2f} mm + {1e3 * tuning.phase_sigma_m[1]:.2f} mm/sin(el) "
+              f"per receiver (from the fixed residuals)")
+    if tuning.accel_sigma_mps2 is not None:
+        print(f"accel σ    {tuning.accel_sigma_mps2:.4g} m/s² (eq. 14 at lag 0: the accelerometers' white noise)")
     if args.plots:
         for plot in write_plots(tuning, args.plots):
             print(f"plot       {plot}")
@@ -201,6 +211,20 @@ def _cmd_compare(args) -> int:
     for line in headline_lines(metrics):
         print(line)
     print(f"wrote     {os.path.join(args.out, 'report.html')} (and {len(metrics['outputs']) - 1} more files there)")
+    return EXIT_OK
+
+
+def _cmd_demo(args) -> int:
+    """Simulate the bundled drive, tune, and compare filter, batch and iSAM2 on it; print where the report is."""
+    from eval.compare import headline_lines
+    from eval.demo import DEMO_DURATION_S, DEMO_SCENARIO, DEMO_SEED, run_demo
+
+    print(f"demo      simulating {DEMO_DURATION_S:g} s of the {DEMO_SCENARIO!r} drive (seed {DEMO_SEED}), tuning, "
+          f"then filter, batch smoother and iSAM2")
+    metrics = run_demo(args.out, progress=not args.quiet)
+    for line in headline_lines(metrics):
+        print(line)
+    print(f"report    {os.path.abspath(os.path.join(args.out, 'report', 'report.html'))}")
     return EXIT_OK
 
 
@@ -232,8 +256,9 @@ def build_parser() -> argparse.ArgumentParser:
     qc.add_argument("run", metavar="RUN.toml")
     qc.add_argument("--json", action="store_true", help="print the figures as JSON")
     qc.add_argument("--plots", metavar="DIR", help="write a sky plot and a residual plot (PNG) there")
-    qc.add_argument("--troposphere", choices=("height", "full", "none"), default="height",
-                    help="eq. (5) height correction (the paper) or Saastamoinen at each antenna")
+    qc.add_argument("--troposphere", choices=("height", "full", "none"),
+                    help="eq. (5) height correction (the paper) or Saastamoinen at each antenna "
+                         "[the run file's [preprocessing], else height]")
     qc.add_argument("--quiet", action="store_true", help="no progress bar")
     qc.set_defaults(handler=_cmd_qc)
 
@@ -286,6 +311,15 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--no-atmosphere", action="store_true", help="no troposphere or ionosphere")
     sim.add_argument("--quiet", action="store_true", help="no progress bar")
     sim.set_defaults(handler=_cmd_simulate)
+
+    demo = verbs.add_parser("demo", help="simulate a short drive, tune, compare the estimators → report.html")
+    demo.add_argument("--out", default="phasefusion-demo", metavar="DIR", help="folder to write [phasefusion-demo]")
+    demo.add_argument("--quiet", action="store_true", help="no progress bars")
+    demo.set_defaults(handler=_cmd_demo)
+
+    from eval.montecarlo import add_montecarlo_parser  # its own verb, arguments and handler
+
+    add_montecarlo_parser(verbs)
     return parser
 
 
