@@ -1,23 +1,29 @@
-"""Accuracy and uncertainty of the filter (and its RTS pass) on simulated drives, against the truth.
+"""Accuracy and uncertainty of the filter, its RTS pass and the batch smoother on simulated drives.
 
-Run by hand: ``python bench/accuracy.py [--scenario paper] [--seeds 1 2 3] [--duration S] [--tune]``.
-Prints per seed: horizontal position RMS, speed RMS, k=2 coverage of e, n, speed, and the speed's
-expanded uncertainty U95 (k=2) next to the paper's ±0.2 km/h.
+Run by hand: ``python bench/accuracy.py [--scenarios paper city ...] [--seeds 1 2 3] [--duration S]
+[--tune] [--no-smoother]``. Prints per scenario, seed and estimator: horizontal position RMS, speed
+RMS, k=2 coverage of e, n, speed, and the speed's expanded uncertainty U95 (k=2, median over the
+run) next to the paper's ±0.2 km/h; and whether the smoother's U95 is below the filter's.
 """
 
 import argparse
+import sys
 import tempfile
 from pathlib import Path
 
-import numpy as np
-import pandas as pd
+# bench/smoother.py is named like the package this measures: keep this folder off the import path
+sys.path = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
 
-from kalman_baseline.inputs import filter_inputs
-from kalman_baseline.solve import filter_run
-from phasefusion.gnss.preprocess import preprocess
-from phasefusion.run import load_run
-from phasefusion.sim.simulate import SimulationOptions, simulate
-from phasefusion.tuning import identify
+import numpy as np  # noqa: E402
+import pandas as pd  # noqa: E402
+
+from kalman_baseline.inputs import filter_inputs  # noqa: E402
+from kalman_baseline.solve import filter_run  # noqa: E402
+from phasefusion.gnss.preprocess import preprocess  # noqa: E402
+from phasefusion.run import load_run  # noqa: E402
+from phasefusion.sim.simulate import SimulationOptions, simulate  # noqa: E402
+from phasefusion.tuning import identify  # noqa: E402
+from smoother.solve import smooth_run  # noqa: E402
 
 COLUMNS = ["e_m", "n_m", "u_m", "ve_mps", "vn_mps", "speed_kmh"]
 
@@ -38,31 +44,44 @@ def evaluate(solution: pd.DataFrame, truth: pd.DataFrame) -> dict:
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--scenario", default="paper")
+    parser.add_argument("--scenarios", nargs="+", default=["paper"])
     parser.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
-    parser.add_argument("--duration", type=float)
-    parser.add_argument("--tune", action="store_true", help="filter with the parameters `tune` identifies")
+    parser.add_argument("--duration", type=float, help="seconds (default: each scenario's own)")
+    parser.add_argument("--tune", action="store_true", help="estimate with the parameters `tune` identifies")
+    parser.add_argument("--no-smoother", action="store_true", help="leave the GTSAM batch smoother out")
     args = parser.parse_args()
-    for seed in args.seeds:
-        with tempfile.TemporaryDirectory() as tmp:
-            result = simulate(args.scenario, seed, Path(tmp) / "run", SimulationOptions(duration_s=args.duration),
-                              progress=False)
-            run = load_run(result.run_toml)
-            pre = preprocess(run)
-            model = run.model
-            if args.tune:
-                inputs = filter_inputs(run, pre)
-                model = identify(pre, inputs.accel_t_rel_s, run.accel.ax_mps2, run.accel.ay_mps2,
-                                 inputs.theta_rad).apply(model)
-            truth = pd.read_parquet(Path(tmp) / "run" / "truth.parquet")
-            for smooth in (False, True):
-                figures = evaluate(filter_run(run, model, smooth_rts=smooth, pre=pre).solution, truth)
-                name = "RTS   " if smooth else "filter"
-                print(f"{args.scenario} seed {seed} {name}: horizontal RMS {1e3 * figures['horizontal_rms_m']:.1f} mm, "
-                      f"speed RMS {figures['speed_rms_kmh']:.3f} km/h, k=2 coverage e {figures['coverage_e']:.3f} "
-                      f"n {figures['coverage_n']:.3f} speed {figures['coverage_speed']:.3f}, "
-                      f"U95(speed) {figures['u95_speed_kmh']:.3f} km/h (paper ±0.2)")
+    for scenario in args.scenarios:
+        for seed in args.seeds:
+            _one(scenario, seed, args)
 
+
+def _one(scenario, seed, args):
+    with tempfile.TemporaryDirectory() as tmp:
+        result = simulate(scenario, seed, Path(tmp) / "run", SimulationOptions(duration_s=args.duration),
+                          progress=False)
+        run = load_run(result.run_toml)
+        pre = preprocess(run)
+        model = run.model
+        if args.tune:
+            inputs = filter_inputs(run, pre)
+            model = identify(pre, inputs.accel_t_rel_s, run.accel.ax_mps2, run.accel.ay_mps2,
+                             inputs.theta_rad).apply(model)
+        truth = pd.read_parquet(Path(tmp) / "run" / "truth.parquet")
+        solutions = {"filter": filter_run(run, model, pre=pre).solution,
+                     "RTS": filter_run(run, model, smooth_rts=True, pre=pre).solution}
+        if not args.no_smoother:
+            solutions["batch"] = smooth_run(run, model, pre=pre).solution
+        u95 = {}
+        for name, solution in solutions.items():
+            figures = evaluate(solution, truth)
+            u95[name] = figures["u95_speed_kmh"]
+            print(f"{scenario} seed {seed} {name:<6}: horizontal RMS {1e3 * figures['horizontal_rms_m']:.1f} mm, "
+                  f"speed RMS {figures['speed_rms_kmh']:.3f} km/h, k=2 coverage e {figures['coverage_e']:.3f} "
+                  f"n {figures['coverage_n']:.3f} speed {figures['coverage_speed']:.3f}, "
+                  f"U95(speed) {figures['u95_speed_kmh']:.3f} km/h (paper ±0.2)", flush=True)
+        if "batch" in u95:
+            print(f"{scenario} seed {seed}: smoother U95 {u95['batch']:.3f} < filter U95 {u95['filter']:.3f} km/h: "
+                  f"{u95['batch'] < u95['filter']}", flush=True)
 
 if __name__ == "__main__":
     main()

@@ -30,7 +30,6 @@ from .metrics import against_truth, sd_summary, u95_speed_kmh, without_truth
 from .report import PAPER_U95_SPEED_KMH, write_report
 
 ESTIMATORS = ("filter", "batch", "isam2")
-NEEDS_ACCELEROMETER = ("batch", "isam2")  # the smoother needs the 1 kHz samples it recovers
 _NAME = re.compile(r"^[A-Za-z0-9_]+$")
 CSV_FIELDS = ("rms", "max", "bias", "coverage_k2", "median_sd", "sd_p95")
 
@@ -183,12 +182,6 @@ def _names(estimators, solutions: dict, run: Run) -> list[str]:
     unknown = [n for n in names if n not in solutions and n not in ESTIMATORS]
     if unknown:
         raise ValueError(f"unknown estimators {unknown}: computed are {ESTIMATORS}, others need a solution file")
-    if run.accel is None:
-        skipped = [n for n in names if n in NEEDS_ACCELEROMETER and n not in solutions]
-        if skipped:
-            warnings.warn(f"{run.path}: a GNSS-only run: {', '.join(skipped)} left out (the smoother needs an "
-                          "accelerometer)", PhasefusionWarning, stacklevel=3)
-            names = [n for n in names if n not in skipped]
     if not names:
         raise PhasefusionError(run.path, "nothing to compare: no estimator can run on it and no solution file given")
     return names

@@ -8,6 +8,7 @@ import signal
 import tempfile
 import threading
 import time
+from pathlib import Path
 
 import dask
 import numpy as np
@@ -20,7 +21,7 @@ from eval import montecarlo as mc
 from eval.metrics import against_truth
 from kalman_baseline.solve import filter_run
 from phasefusion.errors import PhasefusionError
-from phasefusion.gnss.preprocess import PreprocessOptions, preprocess
+from phasefusion.gnss.preprocess import preprocess
 from phasefusion.run import load_run
 
 from .simruns import simulated
@@ -35,10 +36,12 @@ TWENTY = 20
 # still for its first 10 s, so 20 s is the shortest with driving in it (to 100 km/h, then braking).
 TWENTY_DURATION_S = {"model": 10.0, "paper": 20.0}
 ESTIMATORS = ("filter", "batch")
+# paper runs with the model tuned once on a calibration drive (paper seed 100, 900 s), as a user would
+PAPER_MODEL = Path(mc.__file__).with_name("models") / "paper.toml"
 PAPER_XFAIL = pytest.mark.xfail(strict=True, reason=(
-    "the paper scenario's default model parameters overstate σ: 20 × 20 s pool to k=2 coverage 1.000 in every "
-    "checked column, NEES position 0.17 / velocity 0.27 (filter), 0.12 / 0.05 (batch) against ~3 "
-    "(measured 2026-12-13; the model tuning is under way)"))
+    "velocity σ is too large on paper: with the calibrated model, 20 × 20 s pool to k=2 coverage of position "
+    "0.96/0.96/0.98 (filter) and 0.94/0.94/0.97 (batch) but of velocity 0.99-0.998, NEES velocity 1.6 against 3; "
+    "insensitive to α (÷5) and σ_lf (÷2), so not the process noise (measured 2026-12-13)"))
 
 
 def _result_text(out, seed):
@@ -87,7 +90,7 @@ def test_run_seed_scores_the_filter_as_an_independent_run_does(one_seed, tmp_pat
     assert list(scratch.iterdir()) == []  # the simulation's folder is gone
     simulation, meta, folder = simulated(tmp_path_factory, "model", 7, duration_s=5.0)
     run = load_run(simulation.run_toml)
-    pre = preprocess(run, PreprocessOptions(troposphere="none"))  # the model scenario has no atmosphere
+    pre = preprocess(run)  # its run file: no atmosphere, so neither troposphere nor ionosphere corrected
     expected = against_truth(filter_run(run, pre=pre).solution, run.truth)
     got = result["estimators"]["filter"]
     for column, figures in expected["columns"].items():
@@ -96,7 +99,7 @@ def test_run_seed_scores_the_filter_as_an_independent_run_does(one_seed, tmp_pat
     for block, figures in expected["nees"].items():
         assert got["nees"][block]["mean"] == pytest.approx(figures["mean"], rel=RTOL_METRICS)
     assert result["facts"]["samples"] == expected["samples"] == 5001  # 5 s at 1 kHz, both ends
-    assert result["facts"]["troposphere"] == "none"
+    assert result["facts"]["troposphere"] == result["facts"]["ionosphere"] == "none"
     assert result["timings_s"]["total"] >= result["timings_s"]["filter"] > 0.0
 
 
@@ -256,7 +259,8 @@ def twenty(request, tmp_path_factory):
     """20 seeds of a scenario on a LocalCluster of 2 workers, then the same call with resume."""
     scenario = request.param
     out = tmp_path_factory.mktemp(f"montecarlo-{scenario}")
-    call = dict(duration_s=TWENTY_DURATION_S[scenario], workers=2, estimators=ESTIMATORS, progress=False)
+    call = dict(duration_s=TWENTY_DURATION_S[scenario], workers=2, estimators=ESTIMATORS, progress=False,
+                model_file=PAPER_MODEL if scenario == "paper" else None)
     summary = mc.montecarlo(scenario, TWENTY, out, **call)
     mtimes = {s: mc.result_path(out, s).stat().st_mtime_ns for s in range(TWENTY)}
     with pytest.MonkeyPatch.context() as patch:
