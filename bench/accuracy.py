@@ -28,7 +28,9 @@ from smoother.solve import smooth_run  # noqa: E402
 COLUMNS = ["e_m", "n_m", "u_m", "ve_mps", "vn_mps", "speed_kmh"]
 
 
-def evaluate(solution: pd.DataFrame, truth: pd.DataFrame) -> dict:
+def evaluate(solution: pd.DataFrame, truth: pd.DataFrame, settle_s: float = 0.0) -> dict:
+    """Errors and coverage against the truth, leaving out the first ``settle_s`` seconds (the prior's convergence)."""
+    solution = solution[solution.gps_time_s >= solution.gps_time_s.iloc[0] + settle_s]
     t = truth.gps_time_s.to_numpy()
     expected = np.column_stack([np.interp(solution.gps_time_s, t, truth[c]) for c in COLUMNS])
     error = solution[COLUMNS].to_numpy() - expected
@@ -49,6 +51,8 @@ def main():
     parser.add_argument("--duration", type=float, help="seconds (default: each scenario's own)")
     parser.add_argument("--tune", action="store_true", help="estimate with the parameters `tune` identifies")
     parser.add_argument("--no-smoother", action="store_true", help="leave the GTSAM batch smoother out")
+    parser.add_argument("--settle", type=float, default=0.0, metavar="S",
+                        help="leave the first S seconds out of the figures (the vague prior converging) [0]")
     args = parser.parse_args()
     for scenario in args.scenarios:
         for seed in args.seeds:
@@ -73,7 +77,7 @@ def _one(scenario, seed, args):
             solutions["batch"] = smooth_run(run, model, pre=pre).solution
         u95 = {}
         for name, solution in solutions.items():
-            figures = evaluate(solution, truth)
+            figures = evaluate(solution, truth, args.settle)
             u95[name] = figures["u95_speed_kmh"]
             print(f"{scenario} seed {seed} {name:<6}: horizontal RMS {1e3 * figures['horizontal_rms_m']:.1f} mm, "
                   f"speed RMS {figures['speed_rms_kmh']:.3f} km/h, k=2 coverage e {figures['coverage_e']:.3f} "
