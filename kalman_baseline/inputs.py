@@ -78,20 +78,22 @@ def filter_inputs(run: Run, pre: Preprocessed, min_speed_mps: float = MIN_SPEED_
     """Collect a run's accelerometer samples (rotated) and fixed GNSS epochs for the filter."""
     m = pre.measurements
     fixed = m[m.fixed & (m.elevation_rad >= np.radians(run.model.elevation_mask_deg)) & np.isfinite(m.phase_m)]
+    fixed = fixed.sort_values("epoch", kind="stable")  # the table's own order within an epoch is kept
     epochs = pre.epochs
-    gnss = []
     velocity = epochs[["ve_mps", "vn_mps", "vu_mps"]].to_numpy(float)
-    for epoch, rows in fixed.groupby("epoch", sort=True):
-        if rows.prn.nunique() < 4:
-            continue
-        gnss.append(GnssEpoch(
-            float(epochs.t_rel_s.iloc[epoch]),
-            rows[["sat_ref_e_m", "sat_ref_n_m", "sat_ref_u_m"]].to_numpy(),
-            rows[["sat_rov_e_m", "sat_rov_n_m", "sat_rov_u_m"]].to_numpy(),
-            rows.phase_m.to_numpy(),
-            epochs[["e_m", "n_m", "u_m"]].iloc[epoch].to_numpy(float),
-            velocity[epoch],
-        ))
+    baseline = epochs[["e_m", "n_m", "u_m"]].to_numpy(float)
+    t_epoch = epochs.t_rel_s.to_numpy(float)
+    # arrays once, then one slice per epoch: a pandas group per epoch cost 1 ms (18 s for 15 minutes)
+    epoch = fixed.epoch.to_numpy()
+    sat_ref = fixed[["sat_ref_e_m", "sat_ref_n_m", "sat_ref_u_m"]].to_numpy(float)
+    sat_rov = fixed[["sat_rov_e_m", "sat_rov_n_m", "sat_rov_u_m"]].to_numpy(float)
+    z = fixed.phase_m.to_numpy(float)
+    starts = np.flatnonzero(np.r_[True, np.diff(epoch) != 0])
+    stops = np.r_[starts[1:], epoch.size]
+    pairs = np.unique(np.column_stack([epoch, fixed.prn.to_numpy()]), axis=0)
+    satellites = np.bincount(pairs[:, 0], minlength=len(epochs)) if pairs.size else np.zeros(len(epochs), int)
+    gnss = [GnssEpoch(float(t_epoch[k]), sat_ref[a:b], sat_rov[a:b], z[a:b], baseline[k], velocity[k])
+            for a, b, k in zip(starts, stops, epoch[starts]) if satellites[k] >= 4]
     if not gnss:
         raise PhasefusionError(run.path, "no GNSS epoch with fixed ambiguities: nothing to anchor the filter")
     accel_t = accel_enu = theta = None

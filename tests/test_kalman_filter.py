@@ -214,3 +214,18 @@ def test_double_differences_give_the_single_difference_answer(short_drive):
     dd = forward_filter(run.model, window, differences="double")
     difference = sd.x[:, :3] - dd.x[:, :3]
     assert np.sqrt(np.mean(difference**2)) < 2e-4  # 0.2 mm
+
+
+def test_filter_inputs_equal_a_plain_group_per_epoch(short_drive):
+    """The sliced epochs equal the obvious pandas groupby (the reference the fast path replaced)."""
+    run, pre, inputs, folder = short_drive
+    m = pre.measurements
+    fixed = m[m.fixed & (m.elevation_rad >= np.radians(run.model.elevation_mask_deg)) & np.isfinite(m.phase_m)]
+    expected = [(epoch, rows) for epoch, rows in fixed.groupby("epoch", sort=True) if rows.prn.nunique() >= 4]
+    assert len(inputs.gnss) == len(expected) > 0
+    for got, (epoch, rows) in zip(inputs.gnss, expected):
+        assert got.t_rel_s == pre.epochs.t_rel_s.iloc[epoch]
+        np.testing.assert_array_equal(got.z_m, rows.phase_m.to_numpy())
+        np.testing.assert_array_equal(got.sat_rov_enu_m, rows[["sat_rov_e_m", "sat_rov_n_m", "sat_rov_u_m"]].to_numpy())
+        np.testing.assert_array_equal(got.sat_ref_enu_m, rows[["sat_ref_e_m", "sat_ref_n_m", "sat_ref_u_m"]].to_numpy())
+        np.testing.assert_array_equal(got.fixed_baseline_enu_m, pre.epochs[["e_m", "n_m", "u_m"]].iloc[epoch].to_numpy(float))
