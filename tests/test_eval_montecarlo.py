@@ -40,8 +40,10 @@ ESTIMATORS = ("filter", "batch")
 PAPER_MODEL = Path(mc.__file__).with_name("models") / "paper.toml"
 PAPER_XFAIL = pytest.mark.xfail(strict=True, reason=(
     "velocity σ is too large on paper: with the calibrated model, 20 × 20 s pool to k=2 coverage of position "
-    "0.96/0.96/0.98 (filter) and 0.94/0.94/0.97 (batch) but of velocity 0.99-0.998, NEES velocity 1.6 against 3; "
-    "insensitive to α (÷5) and σ_lf (÷2), so not the process noise (measured 2026-12-13)"))
+    "0.96/0.96/0.98 (filter) and 0.94/0.94/0.97 (batch) but of velocity 0.99-0.998, NEES velocity 1.6 against 3. "
+    "Over noise seeds on one fixed trajectory (white noise of exactly the modelled σ) the smoothed velocity error "
+    "is 0.70 σ: about half of P_vv is the random-walk acceleration's share, which a smooth drive does not have, "
+    "and scaling α or σ_lf keeps that share (measured 2026-12-13)"))
 
 
 def _result_text(out, seed):
