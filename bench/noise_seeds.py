@@ -6,9 +6,9 @@ draws only the noise (GNSS and accelerometer). The sky has no atmosphere and the
 model's own elevation law, so the measurement model is exact. Printed per quantity: the error's
 spread over the seeds against the estimator's σ (1 when σ is honest for this trajectory), the
 RMS error against σ, and the spread of the mean error over seeds (the trajectory's own bias).
-Measured 2026-12-13 (city, 6 seeds, 60 s): position 0.89-0.94 σ, velocity 0.68-0.72 σ, the mean at
-its sampling level (no trajectory bias): about half of the
-velocity variance is the random-walk acceleration's share of P, which a smooth drive lacks.
+Measured 2026-12-13 (city, 6 seeds, 60 s): position 0.89-0.94 σ, velocity 0.68-0.72 σ, the mean
+at its sampling level (no trajectory bias): about half of the velocity variance is the random-walk
+acceleration's share of P, which a smooth drive lacks.
 """
 
 import argparse
