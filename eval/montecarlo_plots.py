@@ -95,7 +95,7 @@ def write_plots(per_run: list[dict], verdicts: dict, folder: str | Path) -> list
 
     Args:
         per_run: the seeds' result dicts ({"estimators": {name: against_truth(...)}, ...}).
-        verdicts: ``eval.montecarlo.checks(per_run)`` (pooled coverage, NEES band per estimator).
+        verdicts: ``eval.montecarlo_summary.checks(per_run)`` (pooled coverage, NEES band per estimator).
         folder: where to write.
     """
     import matplotlib
