@@ -280,7 +280,7 @@ def build_parser() -> argparse.ArgumentParser:
     smooth.add_argument("--quiet", action="store_true", help="no progress bar")
     smooth.set_defaults(handler=_cmd_smooth)
 
-    tune = verbs.add_parser("tune", help="identify the process noise (eq. 13-16) → a model file")
+    tune = verbs.add_parser("tune", help="identify the process noise (eq. 13-16) and the phase and accelerometer noise → a model file")
     tune.add_argument("run", metavar="RUN.toml")
     tune.add_argument("--out", required=True, metavar="model.toml")
     tune.add_argument("--plots", metavar="DIR", help="write the paper's Fig. 1 analogue there")
