@@ -17,12 +17,11 @@ sys.path = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).re
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
-from kalman_baseline.inputs import filter_inputs  # noqa: E402
 from kalman_baseline.solve import filter_run  # noqa: E402
 from phasefusion.gnss.preprocess import preprocess  # noqa: E402
 from phasefusion.run import load_run  # noqa: E402
 from phasefusion.sim.simulate import SimulationOptions, simulate  # noqa: E402
-from phasefusion.tuning import identify  # noqa: E402
+from phasefusion.tuning import identify_run  # noqa: E402
 from smoother.solve import smooth_run  # noqa: E402
 
 COLUMNS = ["e_m", "n_m", "u_m", "ve_mps", "vn_mps", "speed_kmh"]
@@ -67,9 +66,7 @@ def _one(scenario, seed, args):
         pre = preprocess(run)
         model = run.model
         if args.tune:
-            inputs = filter_inputs(run, pre)
-            model = identify(pre, inputs.accel_t_rel_s, run.accel.ax_mps2, run.accel.ay_mps2,
-                             inputs.theta_rad).apply(model)
+            model = identify_run(run, pre).apply(model)
         truth = pd.read_parquet(Path(tmp) / "run" / "truth.parquet")
         solutions = {"filter": filter_run(run, model, pre=pre).solution,
                      "RTS": filter_run(run, model, smooth_rts=True, pre=pre).solution}

@@ -69,12 +69,10 @@ def _tuning(run: Run, pre: Preprocessed):
     """The noise identification of ``phasefusion tune`` for the Fig. 1 analogue, or None without one."""
     if run.accel is None:
         return None
-    from kalman_baseline.inputs import filter_inputs
-    from phasefusion.tuning import identify
+    from phasefusion.tuning import identify_run
 
-    inputs = filter_inputs(run, pre)
     try:
-        return identify(pre, inputs.accel_t_rel_s, run.accel.ax_mps2, run.accel.ay_mps2, inputs.theta_rad)
+        return identify_run(run, pre)
     except (ValueError, RuntimeError, np.linalg.LinAlgError) as exc:  # too short a run for the fits
         warnings.warn(f"{run.path}: no structure-function figure, the identification failed ({exc})",
                       PhasefusionWarning, stacklevel=3)
@@ -188,7 +186,8 @@ def _names(estimators, solutions: dict, run: Run) -> list[str]:
 
 
 def compare_run(run_toml, out_dir, solutions: dict | None = None, model=None, estimators=ESTIMATORS,
-                progress: bool = True, save_solutions: bool = False) -> dict:
+                progress: bool = True, save_solutions: bool = False, pre: Preprocessed | None = None,
+                tuning=None) -> dict:
     """Run (or read) the estimators on one run; write metrics.json, metrics.csv, figures and report.html.
 
     Args:
@@ -200,6 +199,8 @@ def compare_run(run_toml, out_dir, solutions: dict | None = None, model=None, es
         estimators: which of "filter", "batch", "isam2" to compare.
         progress: a progress bar over the estimators.
         save_solutions: also write each computed solution as ``solution_<name>.parquet``.
+        pre, tuning: the run's preprocessing and noise identification when the caller has them
+            already (the demo tunes before it compares); None: done here.
 
     Returns:
         What metrics.json holds: {"run": facts, "truth": bool, "estimators": {name: {"columns":
@@ -217,7 +218,7 @@ def compare_run(run_toml, out_dir, solutions: dict | None = None, model=None, es
     tables = {name: read_table(solutions[name]) for name in names if name in solutions}  # bad files fail first
     sources = {name: str(solutions[name]) for name in tables}
     seconds, saved = {}, []
-    pre = preprocess(run)
+    pre = preprocess(run) if pre is None else pre
     to_run = [n for n in names if n not in tables]
     for name in tqdm(to_run, desc="compare", unit="estimator", disable=not (progress and to_run), leave=False):
         start = time.perf_counter()
@@ -232,7 +233,7 @@ def compare_run(run_toml, out_dir, solutions: dict | None = None, model=None, es
                "estimators": {name: _estimator_metrics(table, run.truth, solutions.get(name, name))
                               for name, table in tables.items()},
                "comparison": without_truth(tables)}
-    made = _figures(out, tables, run.truth, pre, _tuning(run, pre))
+    made = _figures(out, tables, run.truth, pre, _tuning(run, pre) if tuning is None else tuning)
     report = write_report(out, metrics, made, facts)
     metrics["outputs"] = (["metrics.json", "metrics.csv"] + [path.name for path, _ in made] + [report.name]
                           + [path.name for path in saved])

@@ -28,17 +28,15 @@ def run_demo(out_dir, progress: bool = True) -> dict:
     Writes ``out_dir/run/`` (the simulated run), ``out_dir/model.toml`` (the tuned model) and
     ``out_dir/report/`` (metrics, figures, report.html).
     """
-    from kalman_baseline.inputs import filter_inputs
-    from phasefusion.tuning import identify
+    from phasefusion.tuning import identify_run
 
     out = Path(out_dir)
     simulated = simulate(DEMO_SCENARIO, DEMO_SEED, out / "run", SimulationOptions(duration_s=DEMO_DURATION_S),
                          progress=progress)
     run = load_run(simulated.run_toml)
     pre = preprocess(run)
-    inputs = filter_inputs(run, pre)
-    tuning = identify(pre, inputs.accel_t_rel_s, run.accel.ax_mps2, run.accel.ay_mps2, inputs.theta_rad)
+    tuning = identify_run(run, pre)
     model = tuning.apply(run.model)
     write_model_file(model, out / "model.toml", comment=f"phasefusion demo: tuned on {DEMO_SCENARIO} seed "
                                                         f"{DEMO_SEED}, {DEMO_DURATION_S:g} s")
-    return compare_run(simulated.run_toml, out / "report", model=model, progress=progress)
+    return compare_run(simulated.run_toml, out / "report", model=model, progress=progress, pre=pre, tuning=tuning)

@@ -164,32 +164,27 @@ def _cmd_smooth(args) -> int:
 
 def _cmd_tune(args) -> int:
     """Identify the process noise (α per axis, Gauss-Markov B and σ) and write a model file."""
-    from kalman_baseline.inputs import filter_inputs
-
     from .gnss.preprocess import preprocess
     from .run import load_run, write_model_file
-    from .tuning import identify, write_plots
+    from .tuning import identify_run, write_plots
 
     run = load_run(args.run)
     if run.accel is None:
         raise PhasefusionError(run.path, "tune needs an accelerometer file ([accelerometer]): a GNSS-only run has none")
-    pre = preprocess(run)
-    inputs = filter_inputs(run, pre)
-    tuning = identify(pre, inputs.accel_t_rel_s, run.accel.ax_mps2, run.accel.ay_mps2, inputs.theta_rad)
+    tuning = identify_run(run, preprocess(run))
     model = tuning.apply(run.model)
     comment = (f"identified by phasefusion tune from {run.path.name}: structure function (eq. 14) of the "
                f"GNSS-only acceleration for alpha,\nautocorrelation of GNSS-only minus accelerometer for B and "
-               f"sigma_lf, fixed phase residuals for phase_sigma_m and phase_sigma_elev_m,\nthe accelerometers' structure function at lag 0 for accel_sigma_mps2")
+               f"sigma_lf, fixed phase residuals for phase_sigma_m and phase_sigma_elev_m,\n"
+               f"the accelerometers' structure function at lag 0 for accel_sigma_mps2")
     path = write_model_file(model, args.out, comment=comment)
     a = tuning.alpha_m2ps5
     print(f"alpha      E {a[0]:.4g}, N {a[1]:.4g}, U {a[2]:.4g} m²/s⁵ (acceleration random walk, eq. 13)")
     print(f"B          {tuning.lf_rate_per_s:.4g} 1/s (time constant {1 / tuning.lf_rate_per_s:.3g} s), "
           f"sigma_lf {tuning.lf_sigma_mps2:.4g} m/s² (eq. 16)")
-    if tuning.phase_sigma_m is not None:
-        print(f"phase      {1e3 * tuning.phase_sigma_m[0]:.2f} mm + {1e3 * tuning.phase_sigma_m[1]:.2f} mm/sin(el) "
-              f"per receiver (from the fixed residuals)")
-    if tuning.accel_sigma_mps2 is not None:
-        print(f"accel σ    {tuning.accel_sigma_mps2:.4g} m/s² (eq. 14 at lag 0: the accelerometers' white noise)")
+    print(f"phase      {1e3 * tuning.phase_sigma_m[0]:.2f} mm + {1e3 * tuning.phase_sigma_m[1]:.2f} mm/sin(el) "
+          f"per receiver (from the fixed residuals)")
+    print(f"accel σ    {tuning.accel_sigma_mps2:.4g} m/s² (eq. 14 at lag 0: the accelerometers' white noise)")
     if args.plots:
         for plot in write_plots(tuning, args.plots):
             print(f"plot       {plot}")

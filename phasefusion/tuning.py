@@ -50,12 +50,14 @@ MAX_GM_LAG_FRACTION = 0.1  # autocorrelation lags up to a tenth of the run
 
 @dataclass(frozen=True)
 class Tuning:
-    """Identified process-noise parameters and the curves behind them (for the Fig. 1 plot).
+    """Identified noise parameters and the curves behind them (for the Fig. 1 plot).
 
     Attributes:
         alpha_m2ps5: (3,) α per axis E, N, U; lf_rate_per_s: B; lf_sigma_mps2: σ_lf.
-        structure: per axis name, (lags_s, Q̂, fitted line) of the structure function.
+        structure: per axis name, (lags_s, Q̂, fitted line or None) of the structure function.
         autocorrelation: (lags_s, R̂, fitted exponential) of GNSS-only minus accelerometer.
+        phase_sigma_m: (a, b) of σ² = a² + b²/sin²(el) per receiver; accel_sigma_mps2: the
+            accelerometers' white noise.
     """
 
     alpha_m2ps5: tuple
@@ -63,16 +65,13 @@ class Tuning:
     lf_sigma_mps2: float
     structure: dict
     autocorrelation: tuple
-    phase_sigma_m: tuple = None  # (a, b) of σ² = a² + b²/sin²(el) per receiver, or None: left as it was
-    accel_sigma_mps2: float = None  # the accelerometers' white noise, or None: left as it was
+    phase_sigma_m: tuple
+    accel_sigma_mps2: float
 
     def apply(self, model: StateModel) -> StateModel:
-        changes = {} if self.phase_sigma_m is None else dict(phase_sigma_m=self.phase_sigma_m[0],
-                                                              phase_sigma_elev_m=self.phase_sigma_m[1])
-        if self.accel_sigma_mps2 is not None:
-            changes["accel_sigma_mps2"] = self.accel_sigma_mps2
         return model.replace(accel_rw_psd_m2ps5=tuple(self.alpha_m2ps5), lf_rate_per_s=self.lf_rate_per_s,
-                             lf_sigma_mps2=self.lf_sigma_mps2, **changes)
+                             lf_sigma_mps2=self.lf_sigma_mps2, phase_sigma_m=self.phase_sigma_m[0],
+                             phase_sigma_elev_m=self.phase_sigma_m[1], accel_sigma_mps2=self.accel_sigma_mps2)
 
 
 def structure_function(a: np.ndarray, dt_s: float, lags_s) -> tuple[np.ndarray, np.ndarray]:
@@ -83,9 +82,9 @@ def structure_function(a: np.ndarray, dt_s: float, lags_s) -> tuple[np.ndarray, 
     return ks * dt_s, values
 
 
-def fit_random_walk(lags_s, q, known_part=None) -> tuple[float, float]:
-    """α and the intercept c of Q̂(τ) - known(τ) = c + α τ, weighted by 1/Q̂ (relative errors)."""
-    y = q - (0.0 if known_part is None else known_part)
+def fit_random_walk(lags_s, q) -> tuple[float, float]:
+    """α and the intercept c of Q̂(τ) = c + α τ, weighted by 1/Q̂ (relative errors)."""
+    y = q
     w = 1.0 / np.maximum(q, 1e-30)
     A = np.column_stack([np.ones_like(lags_s), lags_s]) * w[:, None]
     (c, alpha), *_ = np.linalg.lstsq(A, y * w, rcond=None)
@@ -149,8 +148,7 @@ def accelerometer_noise(a: np.ndarray) -> float:
     Q̂ at the first few lags is fitted by a straight line and read at lag 0, so what the motion
     adds within a few milliseconds does not count as noise.
     """
-    k = np.arange(1, NOISE_LAGS + 1)
-    q = np.array([np.mean((a[j:] - a[:-j]) ** 2) for j in k])
+    k, q = structure_function(a, 1.0, np.arange(1, NOISE_LAGS + 1))  # eq. (14) in samples
     intercept = np.polyfit(k, q, 1)[1]
     return float(np.sqrt(max(intercept, 0.0) / 2.0))
 
@@ -203,8 +201,16 @@ def gnss_acceleration(pre: Preprocessed):
     return t, a, dt
 
 
+def identify_run(run, pre: Preprocessed) -> Tuning:
+    """``identify`` on a run with an accelerometer, θ as the filter takes it (``filter_inputs``)."""
+    from kalman_baseline.inputs import filter_inputs  # θ: course over ground + mounting yaw, or theta_deg
+
+    inputs = filter_inputs(run, pre)
+    return identify(pre, inputs.accel_t_rel_s, run.accel.ax_mps2, run.accel.ay_mps2, inputs.theta_rad)
+
+
 def identify(pre: Preprocessed, accel_t_rel_s, ax_mps2, ay_mps2, theta_rad) -> Tuning:
-    """Identify α (per axis), B and σ_lf from a run's preprocessed GNSS and its accelerometer.
+    """Identify α (per axis), B, σ_lf, the phase noise and the accelerometer noise of a run.
 
     Args:
         pre: the preprocessed GNSS (its fixed epoch-wise baselines give the GNSS-only acceleration).

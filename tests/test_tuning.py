@@ -4,13 +4,12 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from kalman_baseline.inputs import filter_inputs
 from phasefusion import cli
 from phasefusion.gnss.preprocess import PreprocessOptions, preprocess
 from phasefusion.run import load_run, read_model_file
 from phasefusion.sim.scenarios import MODEL_SCENARIO_PARAMETERS
-from phasefusion.tuning import (accelerometer_noise, autocorrelation, fit_gauss_markov, fit_random_walk, identify,
-                                phase_noise, structure_function)
+from phasefusion.tuning import (accelerometer_noise, autocorrelation, fit_gauss_markov, fit_random_walk,
+                                identify_run, phase_noise, structure_function)
 
 from .simruns import simulated
 
@@ -56,8 +55,7 @@ def test_tune_recovers_the_model_scenario(tmp_path_factory):
         result, meta, folder = simulated(tmp_path_factory, "model", 700 + seed, duration_s=120.0)
         run = load_run(result.run_toml)
         pre = preprocess(run, PreprocessOptions(troposphere="none"))
-        inputs = filter_inputs(run, pre)
-        tuning = identify(pre, inputs.accel_t_rel_s, run.accel.ax_mps2, run.accel.ay_mps2, inputs.theta_rad)
+        tuning = identify_run(run, pre)
         alphas.append(tuning.alpha_m2ps5)
         time_constants.append(1 / tuning.lf_rate_per_s)
         accel_sigmas.append(tuning.accel_sigma_mps2)
