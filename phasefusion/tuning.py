@@ -37,6 +37,7 @@ import pandas as pd
 from scipy import integrate, optimize, signal
 
 from .gnss.preprocess import Preprocessed
+from .gnss.qc import residuals_at_epoch_baselines
 from .measurements import rotate_accelerometer
 from .model import StateModel
 
@@ -171,12 +172,8 @@ def phase_noise(pre: Preprocessed) -> tuple[float, float]:
     epoch = rows.epoch.to_numpy()
     enough = np.bincount(epoch)[epoch] > 8  # degrees of freedom left after five parameters
     rows, epoch = rows[enough], epoch[enough]
-    base = pre.epochs[["e_m", "n_m", "u_m"]].to_numpy()[epoch]
-    sat_rov = rows[["sat_rov_e_m", "sat_rov_n_m", "sat_rov_u_m"]].to_numpy()
-    sat_ref = rows[["sat_ref_e_m", "sat_ref_n_m", "sat_ref_u_m"]].to_numpy()
     # linearised at the epoch-wise baseline: y = phase - h(baseline) = los-projected correction + τ
-    y = rows.phase_m.to_numpy() - (np.linalg.norm(sat_rov - base, axis=1) - np.linalg.norm(sat_ref, axis=1))
-    los = (sat_rov - base) / np.linalg.norm(sat_rov - base, axis=1)[:, None]
+    y, los = residuals_at_epoch_baselines(pre, rows)
     freq = rows.freq.to_numpy()
     inv_sin2 = 1.0 / np.sin(rows.elevation_rad.to_numpy()) ** 2
     design = np.column_stack([np.ones_like(inv_sin2), inv_sin2])

@@ -17,6 +17,16 @@ def summary(pre: Preprocessed) -> dict:
     return facts
 
 
+def residuals_at_epoch_baselines(pre: Preprocessed, rows):
+    """Phase minus |s_rov - r| - |s_ref| at each row's epoch-wise fixed baseline r (τ still in), m,
+    and the unit line of sight (m, 3) from r: what a residual analysis of the measurement table needs."""
+    base = pre.epochs[["e_m", "n_m", "u_m"]].to_numpy()[rows.epoch.to_numpy()]
+    to_rover_sat = rows[["sat_rov_e_m", "sat_rov_n_m", "sat_rov_u_m"]].to_numpy() - base
+    range_rov = np.linalg.norm(to_rover_sat, axis=1)
+    range_ref = np.linalg.norm(rows[["sat_ref_e_m", "sat_ref_n_m", "sat_ref_u_m"]].to_numpy(), axis=1)
+    return rows.phase_m.to_numpy() - (range_rov - range_ref), to_rover_sat / range_rov[:, None]
+
+
 def phase_residuals_m(pre: Preprocessed):
     """Per fixed L1 row: the corrected phase minus the range at the epoch-wise baseline, τ removed.
 
@@ -25,11 +35,7 @@ def phase_residuals_m(pre: Preprocessed):
     """
     m = pre.measurements
     rows = m[(m.freq == 1) & m.fixed].copy()
-    base = pre.epochs[["e_m", "n_m", "u_m"]].to_numpy()[rows.epoch.to_numpy()]
-    sat_rov = rows[["sat_rov_e_m", "sat_rov_n_m", "sat_rov_u_m"]].to_numpy()
-    sat_ref = rows[["sat_ref_e_m", "sat_ref_n_m", "sat_ref_u_m"]].to_numpy()
-    h = np.linalg.norm(sat_rov - base, axis=1) - np.linalg.norm(sat_ref, axis=1)
-    rows["residual_m"] = rows.phase_m.to_numpy() - h
+    rows["residual_m"] = residuals_at_epoch_baselines(pre, rows)[0]
     rows["residual_m"] -= rows.groupby("epoch")["residual_m"].transform("mean")
     return rows
 
