@@ -17,7 +17,6 @@ a folder the workers see under the same path (a shared file system).
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import json
 import math
 import os
@@ -61,11 +60,9 @@ def _identity(scenario: str, duration_s: float, estimators, model: dict | None =
 
 def model_table(path) -> dict:
     """A model file (as ``tune`` writes it) as a JSON-able table of every parameter; bad files name themselves."""
-    from phasefusion.run import read_model_file
+    from phasefusion.run import model_to_table, read_model_file
 
-    model = read_model_file(path)
-    return {name: (list(value) if isinstance(value, tuple) else value)
-            for name, value in dataclasses.asdict(model).items()}
+    return model_to_table(read_model_file(path))
 
 
 def read_result(path: str | os.PathLike, scenario: str, seed: int, duration_s: float, estimators) -> dict | None:

@@ -203,14 +203,16 @@ def read_model_file(path: str | os.PathLike, base: StateModel | None = None) -> 
     return model_from_table(path, doc["model"], base)
 
 
+def model_to_table(model: StateModel) -> dict:
+    """Every parameter as a [model] table (tuples as lists): what ``model_from_table`` reads back."""
+    return {name: (list(value) if isinstance(value, tuple) else value)
+            for name, value in ((name, getattr(model, name)) for name in MODEL_FIELDS)}
+
+
 def write_model_file(model: StateModel, path: str | os.PathLike, comment: str = "") -> Path:
     """Write a model file with every parameter, atomically."""
     path = Path(path)
-    table = {}
-    for name in MODEL_FIELDS:
-        value = getattr(model, name)
-        table[name] = list(value) if isinstance(value, tuple) else value
-    text = "".join(f"# {line}\n" for line in comment.splitlines()) + tomli_w.dumps({"model": table})
+    text = "".join(f"# {line}\n" for line in comment.splitlines()) + tomli_w.dumps({"model": model_to_table(model)})
     with atomic_path(path) as tmp:
         tmp.write_text(text, encoding="utf-8")
     return path
