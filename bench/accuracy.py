@@ -17,6 +17,7 @@ sys.path = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).re
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
+from eval.metrics import against_truth  # noqa: E402
 from kalman_baseline.solve import filter_run  # noqa: E402
 from phasefusion.gnss.preprocess import preprocess  # noqa: E402
 from phasefusion.run import load_run  # noqa: E402
@@ -24,22 +25,16 @@ from phasefusion.sim.simulate import SimulationOptions, simulate  # noqa: E402
 from phasefusion.tuning import identify_run  # noqa: E402
 from smoother.solve import smooth_run  # noqa: E402
 
-COLUMNS = ["e_m", "n_m", "u_m", "ve_mps", "vn_mps", "speed_kmh"]
-
 
 def evaluate(solution: pd.DataFrame, truth: pd.DataFrame, settle_s: float = 0.0) -> dict:
-    """Errors and coverage against the truth, leaving out the first ``settle_s`` seconds (the prior's convergence)."""
-    solution = solution[solution.gps_time_s >= solution.gps_time_s.iloc[0] + settle_s]
-    t = truth.gps_time_s.to_numpy()
-    expected = np.column_stack([np.interp(solution.gps_time_s, t, truth[c]) for c in COLUMNS])
-    error = solution[COLUMNS].to_numpy() - expected
-    sd = solution[[f"sd_{c}" for c in COLUMNS]].to_numpy()
-    covered = np.mean(np.abs(error) <= 2 * sd, axis=0)
+    """The figures printed, from ``eval.metrics.against_truth``, without the first ``settle_s`` seconds."""
+    metrics = against_truth(solution[solution.gps_time_s >= solution.gps_time_s.iloc[0] + settle_s], truth)
+    c = metrics["columns"]
     return {
-        "horizontal_rms_m": float(np.sqrt(np.mean(error[:, 0] ** 2 + error[:, 1] ** 2))),
-        "speed_rms_kmh": float(np.sqrt(np.mean(error[:, 5] ** 2))),
-        "coverage_e": covered[0], "coverage_n": covered[1], "coverage_speed": covered[5],
-        "u95_speed_kmh": float(np.median(2 * sd[:, 5])),
+        "horizontal_rms_m": float(np.hypot(c["e_m"]["rms"], c["n_m"]["rms"])),
+        "speed_rms_kmh": c["speed_kmh"]["rms"],
+        "coverage_e": c["e_m"]["coverage_k2"], "coverage_n": c["n_m"]["coverage_k2"],
+        "coverage_speed": c["speed_kmh"]["coverage_k2"], "u95_speed_kmh": metrics["u95_speed_kmh"],
     }
 
 
