@@ -23,6 +23,7 @@ sys.path = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).re
 
 import numpy as np  # noqa: E402
 
+from eval.metrics import truth_at  # noqa: E402
 from kalman_baseline.solve import filter_run  # noqa: E402
 from phasefusion.gnss.preprocess import preprocess  # noqa: E402
 from phasefusion.run import load_run  # noqa: E402
@@ -69,9 +70,8 @@ def main():
             solution = filter_run(run, model, smooth_rts=True, pre=preprocess(run)).solution
             t = solution.gps_time_s.to_numpy()
             keep = (t >= t[0] + args.settle) & (t <= t[-1] - args.settle)
-            truth_t = run.truth.gps_time_s.to_numpy()
-            errors.append(np.column_stack([solution[c].to_numpy()[keep] - np.interp(t[keep], truth_t, run.truth[c])
-                                           for c in COLUMNS]))
+            truth = truth_at(run.truth, t[keep])
+            errors.append(np.column_stack([solution[c].to_numpy()[keep] - truth[c].to_numpy() for c in COLUMNS]))
             sigmas.append(solution[[f"sd_{c}" for c in COLUMNS]].to_numpy()[keep])
     e, s = np.array(errors), np.array(sigmas)
     sigma_rms = np.sqrt(np.mean(s**2, axis=(0, 1)))

@@ -337,9 +337,10 @@ def preprocess(run: Run, options: PreprocessOptions | None = None, progress=None
         design = ionosphere_design(sd.elevation_rad, sd.elevation_ref_rad, sd.azimuth_rad,
                                    approx_enu[sd.epoch, :2], times[sd.epoch])
         iono_fit, iono = fit_ionosphere(corrected, fixed & masked, datum, var_phase, design)
-        # L1 and L2 now differ by another constant per datum: share τ again
-        ambiguity = _common_clock_on_both_frequencies(apply_ionosphere(corrected, iono), ambiguity, fixed, datum)
-        corrected = apply_ionosphere(uncorrected - ambiguity * WAVELENGTHS_M, iono)
+        if iono_fit is not None and iono_fit.applied:
+            # L1 and L2 now differ by another constant per datum: share τ again
+            ambiguity = _common_clock_on_both_frequencies(apply_ionosphere(corrected, iono), ambiguity, fixed, datum)
+            corrected = apply_ionosphere(uncorrected - ambiguity * WAVELENGTHS_M, iono)
     baseline, baseline_sigma = epoch_baselines(sd, corrected, var_phase, fixed & masked, paired.n)
 
     slips = _slip_list(sd, detection, amb, ambiguity, fixed, tdcp_cycles, times, paired.t0_s)
