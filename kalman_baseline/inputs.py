@@ -1,10 +1,19 @@
 """What the filter consumes: the rotated accelerometer samples and the fixed GNSS epochs of one run.
 
 θ in eq. (1), the angle from East to the accelerometer's x axis, is the vehicle's course over
-ground (from the epoch-wise GNSS velocity of the preprocessing) plus the mounting yaw; below
+ground (from the epoch-wise fixed GNSS baselines, differentiated by a quadratic Savitzky-Golay
+filter over ``COURSE_SMOOTHING_S``: at 2 m/s² a 0.2° error in θ is 0.007 m/s² across track, as much
+as a restored accelerometer's whole low-frequency error) plus the mounting yaw; below
 ``min_speed_mps`` (1 m/s by default: at 2 cm/s velocity noise the course is then good to 1°) the
 course is undefined and the last good one is held (before the first, the first is used). A run
 file's constant ``theta_deg`` replaces all of this.
+
+An accelerometer whose run file declares its AC coupling (``highpass_hz``) has its low frequencies
+restored first (``phasefusion.accel_restore``), unless [preprocessing] accelerometer = "as-recorded".
+Given the model, the road's grade is then taken from the heights of one RTS pass over the
+restored run (whose vertical is GNSS-only: no accelerometer in it) instead of the epoch-wise
+baselines: half the grade error (1.4e-4 against 2.7e-4 on `city` seed 2), which on a 300 s city
+drive moves the smoothed speed's k=2 coverage from 0.85 to 0.94, the filter's from 0.92 to 0.96.
 """
 
 from __future__ import annotations
@@ -13,12 +22,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from phasefusion.accel_restore import Restoration, restore, smoothed_velocity_enu_mps
 from phasefusion.errors import PhasefusionError
-from phasefusion.gnss.preprocess import Preprocessed
+from phasefusion.gnss.preprocess import Preprocessed, run_options
 from phasefusion.measurements import rotate_accelerometer
+from phasefusion.model import StateModel
 from phasefusion.run import Run
 
 MIN_SPEED_MPS = 1.0
+COURSE_SMOOTHING_S = 0.5  # a quarter of the noise of central differences; zero-phase, so no lag in turns
 
 
 @dataclass(frozen=True)
@@ -46,6 +58,8 @@ class FilterInputs:
         accel_t_rel_s: (n,) accelerometer sample times, or None for a GNSS-only run.
         accel_enu_mps2: (n, 2) T(θ)[a_x, a_y] (eq. 1); theta_rad: (n,) the θ used.
         gnss: fixed GNSS epochs in time order; gnss_interval_s: their nominal interval.
+        accel_xy_mps2: (n, 2) the samples in the sensor's axes as the filter takes them (restored
+            or as recorded), before the rotation; restoration: what restoring found, or None.
     """
 
     t0_s: float
@@ -54,6 +68,8 @@ class FilterInputs:
     theta_rad: np.ndarray | None
     gnss: tuple
     gnss_interval_s: float
+    accel_xy_mps2: np.ndarray | None = None
+    restoration: Restoration | None = None
 
 
 def course_theta_rad(epoch_t_rel_s, velocity_enu_mps, t_rel_s, mounting_yaw_rad, min_speed_mps=MIN_SPEED_MPS):
@@ -74,8 +90,13 @@ def course_theta_rad(epoch_t_rel_s, velocity_enu_mps, t_rel_s, mounting_yaw_rad,
     return np.interp(t_rel_s, epoch_t_rel_s, np.unwrap(course)) + mounting_yaw_rad
 
 
-def filter_inputs(run: Run, pre: Preprocessed, min_speed_mps: float = MIN_SPEED_MPS) -> FilterInputs:
-    """Collect a run's accelerometer samples (rotated) and fixed GNSS epochs for the filter."""
+def filter_inputs(run: Run, pre: Preprocessed, model: StateModel | None = None,
+                  min_speed_mps: float = MIN_SPEED_MPS) -> FilterInputs:
+    """Collect a run's accelerometer samples (restored, rotated) and fixed GNSS epochs for the estimators.
+
+    ``model``, if given, runs the RTS pass whose heights give the road's grade (module docstring);
+    without it the grade comes from the epoch-wise baselines.
+    """
     m = pre.measurements
     fixed = m[m.fixed & (m.elevation_rad >= np.radians(run.model.elevation_mask_deg)) & np.isfinite(m.phase_m)]
     fixed = fixed.sort_values("epoch", kind="stable")  # the table's own order within an epoch is kept
@@ -83,6 +104,7 @@ def filter_inputs(run: Run, pre: Preprocessed, min_speed_mps: float = MIN_SPEED_
     velocity = epochs[["ve_mps", "vn_mps", "vu_mps"]].to_numpy(float)
     baseline = epochs[["e_m", "n_m", "u_m"]].to_numpy(float)
     t_epoch = epochs.t_rel_s.to_numpy(float)
+    good = epochs.fixed.to_numpy() & np.isfinite(baseline).all(axis=1)
     # arrays once, then one slice per epoch: a pandas group per epoch cost 1 ms (18 s for 15 minutes)
     epoch = fixed.epoch.to_numpy()
     sat_ref = fixed[["sat_ref_e_m", "sat_ref_n_m", "sat_ref_u_m"]].to_numpy(float)
@@ -96,13 +118,45 @@ def filter_inputs(run: Run, pre: Preprocessed, min_speed_mps: float = MIN_SPEED_
             for a, b, k in zip(starts, stops, epoch[starts]) if satellites[k] >= 4]
     if not gnss:
         raise PhasefusionError(run.path, "no GNSS epoch with fixed ambiguities: nothing to anchor the filter")
-    accel_t = accel_enu = theta = None
+    accel_t = accel_enu = theta = accel_xy = restored = None
     if run.accel is not None:
         accel_t = run.accel.gps_time_s - pre.t0_s
         if run.theta_deg is not None:
             theta = np.full(accel_t.shape, np.radians(run.theta_deg))
         else:
-            theta = course_theta_rad(epochs.t_rel_s.to_numpy(), velocity, accel_t,
+            course_velocity = smoothed_velocity_enu_mps(t_epoch[good], baseline[good], COURSE_SMOOTHING_S)
+            theta = course_theta_rad(t_epoch[good], course_velocity, accel_t,
                                      np.radians(run.mounting_yaw_deg), min_speed_mps)
-        accel_enu = np.column_stack(rotate_accelerometer(run.accel.ax_mps2, run.accel.ay_mps2, theta))
-    return FilterInputs(pre.t0_s, accel_t, accel_enu, theta, tuple(gnss), float(pre.facts["interval_s"]))
+        accel_xy = np.column_stack([run.accel.ax_mps2, run.accel.ay_mps2])
+        if run.accel_highpass_hz is not None and run_options(run).accelerometer == "restore":
+            def restored_inputs(track=None):
+                try:
+                    r = restore(accel_t, accel_xy[:, 0], accel_xy[:, 1], theta, run.accel_highpass_hz,
+                                np.radians(run.mounting_yaw_deg), t_epoch[good], baseline[good], track)
+                except ValueError as error:
+                    raise PhasefusionError(run.path, f"{error}; or set [preprocessing] accelerometer = "
+                                                     f"\"as-recorded\"") from None
+                xy = np.column_stack([r.ax_mps2, r.ay_mps2])
+                return FilterInputs(pre.t0_s, accel_t, np.column_stack(rotate_accelerometer(xy[:, 0], xy[:, 1], theta)),
+                                    theta, tuple(gnss), float(pre.facts["interval_s"]), xy, r)
+
+            inputs = restored_inputs()
+            return inputs if model is None else restored_inputs(smoothed_track(model, inputs))
+        accel_enu = np.column_stack(rotate_accelerometer(accel_xy[:, 0], accel_xy[:, 1], theta))
+    return FilterInputs(pre.t0_s, accel_t, accel_enu, theta, tuple(gnss), float(pre.facts["interval_s"]),
+                        accel_xy, restored)
+
+
+def smoothed_track(model: StateModel, inputs: FilterInputs):
+    """(t_s, r_enu_m) at the fixed GNSS epochs from one compiled RTS pass over the inputs.
+
+    Only where there was GNSS: through an outage the pass's heights are a random walk's guess,
+    and ``road_grade`` bridges the gap itself.
+    """
+    from .fast_rts import rts_smooth_fast  # the estimator, for its heights: imported when used
+
+    _, x, _ = rts_smooth_fast(model, inputs, covariance="marginal")
+    t = np.array([epoch.t_rel_s for epoch in inputs.gnss])
+    t = t[(t >= inputs.accel_t_rel_s[0]) & (t <= inputs.accel_t_rel_s[-1])]
+    nearest = np.clip(np.searchsorted(inputs.accel_t_rel_s, t), 0, inputs.accel_t_rel_s.size - 1)
+    return inputs.accel_t_rel_s[nearest], x[nearest, :3]

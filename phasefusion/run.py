@@ -38,10 +38,11 @@ _SCHEMA = {
     "reference": {"obs": True, "position_ecef_m": False},
     "rover": {"obs": True},
     "navigation": {"files": True},
-    "accelerometer": {"file": True, "mounting_yaw_deg": False, "theta_deg": False},
+    "accelerometer": {"file": True, "mounting_yaw_deg": False, "theta_deg": False, "highpass_hz": False},
     "truth": {"file": True},
     "model": None,  # keys are StateModel's fields, checked there
-    "preprocessing": {"troposphere": False, "ionosphere": False, "dual_frequency_code": False},  # values: there
+    "preprocessing": {"troposphere": False, "ionosphere": False, "dual_frequency_code": False,
+                      "accelerometer": False},  # values: there
 }
 _REQUIRED_TABLES = ("reference", "rover", "navigation")
 ACCEL_COLUMNS = ("gps_time_s", "ax_mps2", "ay_mps2")
@@ -81,6 +82,8 @@ class Run:
         accel: accelerometer samples, or None for a GNSS-only run.
         mounting_yaw_deg: accelerometer x axis relative to the vehicle's forward axis, CCW.
         theta_deg: a constant θ (East → accelerometer x, CCW) if the run file gives one, else None.
+        accel_highpass_hz: corner of the accelerometer's first-order AC coupling (the paper's 0.2 Hz)
+            if the run file gives one; None for a DC-coupled sensor.
         truth: the truth table (simulated drives), or None.
         model: the model parameters: defaults overridden by the run file's [model].
         preprocessing: the run file's [preprocessing] options (``gnss.preprocess.PreprocessOptions``
@@ -99,6 +102,7 @@ class Run:
     truth: pd.DataFrame | None
     model: StateModel
     preprocessing: dict = dataclasses.field(default_factory=dict)
+    accel_highpass_hz: float | None = None
 
     @property
     def frame(self) -> LocalFrame:
@@ -294,13 +298,19 @@ def load_run(path: str | os.PathLike) -> Run:
         )
 
     accel = None
-    mounting_yaw_deg, theta_deg = 0.0, None
+    mounting_yaw_deg, theta_deg, highpass_hz = 0.0, None, None
     if "accelerometer" in doc:
         table = doc["accelerometer"]
         accel = read_accelerometer(_referenced_file(path, "[accelerometer] file", table["file"]))
         mounting_yaw_deg = _number(path, "[accelerometer] mounting_yaw_deg", table.get("mounting_yaw_deg", 0.0))
         if "theta_deg" in table:
             theta_deg = _number(path, "[accelerometer] theta_deg", table["theta_deg"])
+        if "highpass_hz" in table:
+            highpass_hz = _number(path, "[accelerometer] highpass_hz", table["highpass_hz"])
+            nyquist = 0.5 / float(np.median(np.diff(accel.gps_time_s))) if accel.gps_time_s.size > 1 else np.inf
+            if not 0.0 < highpass_hz < nyquist:
+                raise PhasefusionError(path, f"[accelerometer] highpass_hz = {highpass_hz:g}: the coupling's "
+                                             f"corner must lie between 0 and the Nyquist frequency {nyquist:g} Hz")
 
     truth = None
     if "truth" in doc:
@@ -317,6 +327,7 @@ def load_run(path: str | os.PathLike) -> Run:
         accel=accel,
         mounting_yaw_deg=mounting_yaw_deg,
         theta_deg=theta_deg,
+        accel_highpass_hz=highpass_hz,
         truth=truth,
         model=model,
         preprocessing=dict(doc.get("preprocessing", {})),

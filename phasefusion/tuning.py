@@ -9,7 +9,7 @@ grows as α τ for a random walk (eq. 13), on top of a constant from white measu
 the slope of a weighted straight-line fit. The random walk is the model of r̈ itself (eq. 15), so
 α is fitted to the GNSS-only acceleration (the paper's red curve in Fig. 1) on every axis, over
 lags from the Savitzky-Golay window (below it the GNSS-only acceleration is smoothed) to the
-Gauss-Markov time constant 1/B (at least eight windows): the time scale on which the filter splits
+Gauss-Markov time constant 1/B (between eight and sixteen windows): the time scale on which the filter splits
 what the accelerometer measures between r̈ and a_lf, and so the scale on which the random walk has
 to be honest. Vehicle motion is jerk-limited — its Q̂ grows as τ² at short lags and levels off
 after a manoeuvre's length — so a fit at millisecond lags would give an α a hundred times too
@@ -37,13 +37,14 @@ import pandas as pd
 from scipy import integrate, optimize, signal
 
 from .gnss.preprocess import Preprocessed
+from .accel_restore import regular_stretches
 from .gnss.qc import residuals_at_epoch_baselines
 from .measurements import rotate_accelerometer
 from .model import StateModel
 
 SAVGOL_WINDOW_S = 0.5
 ACCEL_LAGS_S = (0.005, 0.5)  # the accelerometers' structure functions, for the plot
-MAX_ALPHA_LAGS_WINDOWS = 8  # lags looked at: up to 1/B, at least eight Savitzky-Golay windows (4 s)
+MAX_ALPHA_LAGS_WINDOWS = 8  # lags looked at: up to 1/B, within eight and sixteen Savitzky-Golay windows (4-8 s)
 MIN_ALPHA_LAGS_WINDOWS = 4  # and fitted up to Q̂'s peak, at least four windows (2 s)
 N_LAGS = 40
 MAX_GM_LAG_FRACTION = 0.1  # autocorrelation lags up to a tenth of the run
@@ -79,7 +80,7 @@ def structure_function(a: np.ndarray, dt_s: float, lags_s) -> tuple[np.ndarray, 
     """Q̂(τ) = mean (a(i) - a(i+k))², eq. (14), at the lags (rounded to whole samples)."""
     ks = np.unique(np.maximum(np.round(np.asarray(lags_s) / dt_s).astype(int), 1))
     ks = ks[ks < a.size // 2]
-    values = np.array([np.mean((a[k:] - a[:-k]) ** 2) for k in ks])
+    values = np.array([np.nanmean((a[k:] - a[:-k]) ** 2) for k in ks])  # NaN: an outage's samples
     return ks * dt_s, values
 
 
@@ -93,15 +94,24 @@ def fit_random_walk(lags_s, q) -> tuple[float, float]:
 
 
 def autocorrelation(d: np.ndarray, max_lag: int) -> np.ndarray:
-    """Biased autocovariance R̂(k), k = 0..max_lag, of a zero-mean-ised series (FFT)."""
-    d = d - np.mean(d)
+    """Autocovariance R̂(k), k = 0..max_lag, of a zero-mean-ised series (FFT), NaN samples left out.
+
+    Each lag's sum is divided by the number of samples n (the biased estimate) scaled by the share
+    of pairs at that lag that are both present, so a series without gaps gets the usual Σ/n.
+    """
+    present = np.isfinite(d)
+    x = np.where(present, d - np.mean(d[present]), 0.0)
     n = d.size
-    spectrum = np.fft.rfft(d, 2 * n)
-    r = np.fft.irfft(spectrum * np.conj(spectrum))[: max_lag + 1]
-    return r / n
+
+    def correlate(v):
+        spectrum = np.fft.rfft(v, 2 * n)
+        return np.fft.irfft(spectrum * np.conj(spectrum))[: max_lag + 1]
+
+    pairs = np.maximum(np.round(correlate(present.astype(float))), 1.0)
+    return correlate(x) / pairs * (n - np.arange(max_lag + 1)) / n
 
 
-def fit_gauss_markov(lags_s, r, min_lag_s: float = 0.0) -> tuple[float, float]:
+def fit_gauss_markov(lags_s, r, min_lag_s: float = 0.0, max_rate_per_s: float = 100.0) -> tuple[float, float]:
     """(B, σ²) of R(τ) = σ² e^{-Bτ} over τ ≥ min_lag (> 0): nonlinear least squares from a log-linear start.
 
     Lags shorter than the smoothing of the series are left out: there the smoothed noise is
@@ -109,11 +119,34 @@ def fit_gauss_markov(lags_s, r, min_lag_s: float = 0.0) -> tuple[float, float]:
     """
     use = (lags_s > 0) & (lags_s >= min_lag_s)
     keep = use & (r > 0)
+    if np.count_nonzero(keep) < 2:
+        return max_rate_per_s, 0.0  # nothing correlated past the smoothing
     slope, intercept = np.polyfit(lags_s[keep][:10], np.log(r[keep][:10]), 1)
-    start = (max(-slope, 1e-3), float(np.exp(intercept)))
+    start = (float(np.clip(-slope, 2e-4, 0.5 * max_rate_per_s)), float(np.exp(intercept)))
     (B, var), _ = optimize.curve_fit(lambda t, b, s2: s2 * np.exp(-b * t), lags_s[use], r[use],
-                                     p0=start, bounds=([1e-4, 0.0], [100.0, np.inf]))
+                                     p0=start, bounds=([1e-4, 0.0], [max_rate_per_s, np.inf]))
     return float(B), float(var)
+
+
+def gauss_markov_parameters(lags_s, r, support: int, n: int) -> tuple[float, float]:
+    """(B, σ²) from R̂ of the smoothed difference, or its detection limit where a_lf is too small to see.
+
+    The Savitzky-Golay noise is correlated over ``support`` samples, so the fit starts at that lag
+    and B can be no faster than it. Past it R̂ of white-ish noise scatters with a standard error
+    √(Σ_|j|<support R̂(j)² / n) (Bartlett); where the fitted R at the first lag used is below twice
+    that (an accelerometer whose low frequencies were restored, ``phasefusion.accel_restore``),
+    σ² is set to twice the standard error, the largest a_lf the data could hide, and 1/B to the
+    longest lag looked at.
+    """
+    min_lag_s = lags_s[support]
+    B, var = fit_gauss_markov(lags_s, r, min_lag_s=min_lag_s, max_rate_per_s=1.0 / min_lag_s)
+    for _ in range(3):  # refit over two time constants: the autocorrelation's tail is mostly noise
+        keep = lags_s <= max(2.0 / B, 4 * min_lag_s)
+        B, var = fit_gauss_markov(lags_s[keep], r[keep], min_lag_s=min_lag_s, max_rate_per_s=1.0 / min_lag_s)
+    standard_error = np.sqrt((r[0] ** 2 + 2.0 * np.sum(r[1:support] ** 2)) / n)
+    if var * np.exp(-B * min_lag_s) < 2.0 * standard_error:
+        return 1.0 / lags_s[-1], 2.0 * standard_error
+    return B, var
 
 
 PHASE_NOISE_ITERATIONS = 4  # reweighting converges in two or three; one more for margin
@@ -187,23 +220,41 @@ def phase_noise(pre: Preprocessed) -> tuple[float, float]:
     return float(np.sqrt(c0 / 2.0)), float(np.sqrt(c1 / 2.0))
 
 
+def savgol_on_grid(t_s: np.ndarray, x: np.ndarray, window_s: float, deriv: int):
+    """A cubic Savitzky-Golay derivative of x (k, ...) within each stretch of regular epochs, on a
+    regular grid with NaN where there is no epoch or a stretch is shorter than the window.
+
+    Returns (t_grid, x_grid, dt): an outage leaves NaN instead of a derivative taken across its gap,
+    which would be a spurious acceleration of metres per second squared.
+    """
+    dt = float(np.median(np.diff(t_s)))
+    window = max(int(round(window_s / dt)) | 1, 5)
+    index = np.round((t_s - t_s[0]) / dt).astype(int)
+    out = np.full((index[-1] + 1,) + x.shape[1:], np.nan)
+    for start, stop in regular_stretches(t_s, 1.5 * dt):
+        if stop - start >= window:
+            out[index[start:stop]] = signal.savgol_filter(x[start:stop], window, 3, deriv=deriv, delta=dt, axis=0)
+    return t_s[0] + np.arange(out.shape[0]) * dt, out, dt
+
+
 def gnss_acceleration(pre: Preprocessed):
-    """Times (k,) and accelerations (k, 3) from the epoch-wise fixed baselines (Savitzky-Golay)."""
+    """Times (k,) and accelerations (k, 3) from the epoch-wise fixed baselines (Savitzky-Golay), on a
+    regular grid, NaN in outages (``savgol_on_grid``)."""
     epochs = pre.epochs[pre.epochs.fixed]
-    t = epochs.t_rel_s.to_numpy()
-    dt = float(np.median(np.diff(t)))
-    window = max(int(round(SAVGOL_WINDOW_S / dt)) | 1, 5)
-    r = epochs[["e_m", "n_m", "u_m"]].to_numpy()
-    a = signal.savgol_filter(r, window, 3, deriv=2, delta=dt, axis=0)
-    return t, a, dt
+    return savgol_on_grid(epochs.t_rel_s.to_numpy(), epochs[["e_m", "n_m", "u_m"]].to_numpy(), SAVGOL_WINDOW_S, 2)
 
 
 def identify_run(run, pre: Preprocessed) -> Tuning:
-    """``identify`` on a run with an accelerometer, θ as the filter takes it (``filter_inputs``)."""
+    """``identify`` on a run with an accelerometer, its samples and θ as the filter takes them (``filter_inputs``).
+
+    A restored accelerometer's grade comes from an RTS pass with the run's own model (defaults and
+    its [model] table): the model being identified is not known yet.
+    """
     from kalman_baseline.inputs import filter_inputs  # θ: course over ground + mounting yaw, or theta_deg
 
-    inputs = filter_inputs(run, pre)
-    return identify(pre, inputs.accel_t_rel_s, run.accel.ax_mps2, run.accel.ay_mps2, inputs.theta_rad)
+    inputs = filter_inputs(run, pre, run.model)
+    return identify(pre, inputs.accel_t_rel_s, inputs.accel_xy_mps2[:, 0], inputs.accel_xy_mps2[:, 1],
+                    inputs.theta_rad)
 
 
 def identify(pre: Preprocessed, accel_t_rel_s, ax_mps2, ay_mps2, theta_rad) -> Tuning:
@@ -222,26 +273,23 @@ def identify(pre: Preprocessed, accel_t_rel_s, ax_mps2, ay_mps2, theta_rad) -> T
     # (GNSS position - that): the true acceleration, a random walk with most of its power at low
     # frequencies, then cancels exactly instead of leaking through two different smoothers.
     epochs = pre.epochs[pre.epochs.fixed]
-    inside = (t_g >= accel_t_rel_s[0]) & (t_g <= accel_t_rel_s[-1])  # no extrapolated accelerometer
+    t_e = epochs.t_rel_s.to_numpy()
+    inside = (t_e >= accel_t_rel_s[0]) & (t_e <= accel_t_rel_s[-1])  # no extrapolated accelerometer
     window = max(int(round(SAVGOL_WINDOW_S / dt_g)) | 1, 5)
-    d = []
+    residual = []
     for j, a in enumerate((a_e, a_n)):
         p = integrate.cumulative_trapezoid(integrate.cumulative_trapezoid(a, accel_t_rel_s, initial=0.0),
                                            accel_t_rel_s, initial=0.0)
-        residual = (epochs[("e_m", "n_m")[j]].to_numpy()[inside]
-                    - np.interp(t_g[inside], accel_t_rel_s, p))
-        d.append(signal.savgol_filter(residual, window, 3, deriv=2, delta=dt_g))
-    d = np.column_stack(d)
-    max_lag = max(int(MAX_GM_LAG_FRACTION * d.shape[0]), 10)
+        residual.append(epochs[("e_m", "n_m")[j]].to_numpy()[inside] - np.interp(t_e[inside], accel_t_rel_s, p))
+    _, d, _ = savgol_on_grid(t_e[inside], np.column_stack(residual), SAVGOL_WINDOW_S, 2)
+    max_lag = max(int(MAX_GM_LAG_FRACTION * d.shape[0]), 2 * window)
     r = np.mean([autocorrelation(d[:, j], max_lag) for j in range(2)], axis=0)
     lags = np.arange(max_lag + 1) * dt_g
-    B, var = fit_gauss_markov(lags, r, min_lag_s=SAVGOL_WINDOW_S)
-    for _ in range(3):  # refit over two time constants: the autocorrelation's tail is mostly noise
-        keep = lags <= max(2.0 / B, 4 * SAVGOL_WINDOW_S)
-        B, var = fit_gauss_markov(lags[keep], r[keep], min_lag_s=SAVGOL_WINDOW_S)
+    B, var = gauss_markov_parameters(lags, r, window, int(np.count_nonzero(np.isfinite(d[:, 0]))))
     sigma_lf = float(np.sqrt(var))
 
-    alpha_lags = np.geomspace(SAVGOL_WINDOW_S, max(1.0 / B, MAX_ALPHA_LAGS_WINDOWS * SAVGOL_WINDOW_S), N_LAGS)
+    longest = np.clip(1.0 / B, MAX_ALPHA_LAGS_WINDOWS * SAVGOL_WINDOW_S, 2 * MAX_ALPHA_LAGS_WINDOWS * SAVGOL_WINDOW_S)
+    alpha_lags = np.geomspace(SAVGOL_WINDOW_S, longest, N_LAGS)
     structure, alpha = {}, []
     for j, name in enumerate(("east", "north", "up")):
         tau, q = structure_function(a_g[:, j], dt_g, alpha_lags)  # eq. (14) on the GNSS-only r̈

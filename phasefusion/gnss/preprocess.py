@@ -50,17 +50,24 @@ class PreprocessOptions:
         dual_frequency_code: ionosphere-free code in the code solution instead of L1 + Klobuchar.
         ionosphere: "geometry-free" (a thin-shell ionosphere fitted to the run's fixed L1 - L2,
             removed from both phases; see ``iono_estimate``) or "none".
+        accelerometer: "restore" (an AC-coupled accelerometer's low frequencies restored from its
+            coupling, offsets and road grade fitted to the GNSS; see ``phasefusion.accel_restore``)
+            or "as-recorded" (the paper: a_lf carries all of them). A sensor without a declared
+            [accelerometer] highpass_hz is taken as recorded either way.
     """
 
     troposphere: str = "height"
     dual_frequency_code: bool = False
     ionosphere: str = "geometry-free"
+    accelerometer: str = "restore"
 
     def __post_init__(self):
         if self.troposphere not in ("height", "full", "none"):
             raise ValueError(f"troposphere must be 'height', 'full' or 'none', not {self.troposphere!r}")
         if self.ionosphere not in ("geometry-free", "none"):
             raise ValueError(f"ionosphere must be 'geometry-free' or 'none', not {self.ionosphere!r}")
+        if self.accelerometer not in ("restore", "as-recorded"):
+            raise ValueError(f"accelerometer must be 'restore' or 'as-recorded', not {self.accelerometer!r}")
         if not isinstance(self.dual_frequency_code, bool):
             raise ValueError(f"dual_frequency_code must be true or false, not {self.dual_frequency_code!r}")
 

@@ -250,6 +250,8 @@ def _write_files(folder, plan, eph, sims, setups, accel, frame, t0_s, options, b
         names.append("accel.parquet")
         run["accelerometer"] = {"file": "accel.parquet",
                                 "mounting_yaw_deg": float(np.degrees(plan.accelerometer.mounting_yaw_rad))}
+        if plan.accelerometer.highpass_hz is not None:
+            run["accelerometer"]["highpass_hz"] = float(plan.accelerometer.highpass_hz)
         if plan.theta_deg is not None:
             run["accelerometer"]["theta_deg"] = plan.theta_deg
     run["truth"] = {"file": "truth.parquet"}

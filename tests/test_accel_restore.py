@@ -1,0 +1,159 @@
+"""Restoring an AC-coupled accelerometer's low frequencies (phasefusion/accel_restore.py)."""
+
+import json
+
+import numpy as np
+import pytest
+from scipy import signal
+
+from eval.metrics import truth_at
+from kalman_baseline.inputs import filter_inputs, smoothed_track
+from phasefusion.accel_restore import fit_offsets, grade_force_mps2, restore_dc, road_grade
+from phasefusion.errors import PhasefusionError
+from phasefusion.gnss.preprocess import preprocess
+from phasefusion.measurements import rotate_accelerometer
+from phasefusion.run import load_run
+from phasefusion.sim.accelerometer import highpass
+
+from .simruns import simulated, truth_table
+
+RATE_HZ = 1000.0
+CORNER_HZ = 0.2
+ATOL_INVERSE_MPS2 = 1e-6  # trapezoid vs the bilinear coupling: (π f_c/f_s)²/3 = 1.3e-7 of ω∫y
+ATOL_FIT = 1e-9  # noise-free offsets from exact double integrals (float64 on ~1e4 m positions)
+ATOL_GRADE = 1e-3  # du/ds from mm heights over 20 m of road (measured 0.17e-3 RMS on the city drive)
+MAX_TRACK_GRADE_RATIO = 0.6  # the RTS heights' grade error over the epoch-wise one's (measured 0.36)
+ATOL_OFFSET_MPS2 = 1e-3  # the fitted output offset against the simulated one (measured 0.07e-3)
+MAX_RESIDUAL_MPS2 = 0.01  # the restored run's error below 1 Hz (measured 0.004), against the
+MIN_RAW_MPS2 = 0.1  # ... the as-recorded sensor's, which misses everything below 0.2 Hz (0.59)
+
+
+def _smooth_force(rng, n):
+    """A smooth specific force (n, 2): a few slow sinusoids and a step, as a drive's would be."""
+    t = np.arange(n) / RATE_HZ
+    f = np.zeros((n, 2))
+    for axis in range(2):
+        for period, amplitude in zip(rng.uniform(2.0, 40.0, 4), rng.uniform(0.1, 2.0, 4)):
+            f[:, axis] += amplitude * np.sin(2 * np.pi * t / period + rng.uniform(0, 2 * np.pi))
+    return t, f
+
+
+def test_restore_dc_inverts_the_simulators_first_order_coupling():
+    t, f = _smooth_force(np.random.default_rng(1), 60_000)
+    y = np.column_stack([highpass(f[:, j], CORNER_HZ, RATE_HZ) for j in range(2)])
+    assert np.max(np.abs(y.mean(axis=0))) < 0.2 * np.max(np.abs(f.mean(axis=0)) + 0.1)  # AC: low part gone
+    restored = restore_dc(t, y, CORNER_HZ)
+    np.testing.assert_allclose(restored, f - f[0], atol=ATOL_INVERSE_MPS2)
+
+
+def test_an_offset_after_the_coupling_becomes_the_ramp_b_plus_omega_b_t():
+    t, f = _smooth_force(np.random.default_rng(2), 30_000)
+    b = np.array([0.013, -0.027])
+    y = np.column_stack([highpass(f[:, j], CORNER_HZ, RATE_HZ) for j in range(2)]) + b
+    restored = restore_dc(t, y, CORNER_HZ)
+    expected = f - f[0] + b + 2 * np.pi * CORNER_HZ * b * t[:, None]
+    np.testing.assert_allclose(restored, expected, atol=ATOL_INVERSE_MPS2)
+
+
+def test_fit_offsets_recovers_constant_and_ramp_through_a_turning_vehicle():
+    rng = np.random.default_rng(3)
+    t = np.arange(40_000) / RATE_HZ
+    theta = 0.3 + 0.05 * t + 0.4 * np.sin(t / 5.0)  # turning: the sensor axes rotate in ENU
+    _, force = _smooth_force(rng, t.size)
+    c0, c1 = np.array([0.05, -0.02]), np.array([0.004, 0.001])
+    truth_e, truth_n = rotate_accelerometer(force[:, 0], force[:, 1], theta)
+    p = np.column_stack([truth_e, truth_n])
+    from scipy import integrate
+    r = integrate.cumulative_trapezoid(integrate.cumulative_trapezoid(p, t, axis=0, initial=0), t, axis=0, initial=0)
+    r += np.array([10.0, -20.0]) + np.outer(t, [3.0, 1.0])
+    gnss = np.arange(0, t.size, 50)  # 20 Hz epochs
+    recorded = force + c0 + c1 * t[:, None]
+    c0_fit, c1_fit, rms = fit_offsets(t, recorded, theta, t[gnss], r[gnss])
+    np.testing.assert_allclose(c0_fit, c0, atol=ATOL_FIT * 1e3)
+    np.testing.assert_allclose(c1_fit, c1, atol=ATOL_FIT * 1e3)
+    assert rms < 1e-6
+
+
+def test_grade_force_is_gravity_along_the_tilted_forward_axis_in_sensor_axes():
+    grade = np.array([0.0, 0.05, -0.1])
+    yaw = np.radians(3.0)
+    f = grade_force_mps2(grade, yaw)
+    forward = 9.80665 * np.sin(np.arctan(grade))
+    np.testing.assert_allclose(np.hypot(f[:, 0], f[:, 1]), np.abs(forward), rtol=1e-12)
+    np.testing.assert_allclose(f[:, 0], np.cos(yaw) * forward, rtol=1e-12)  # x is 3° off forward
+
+
+@pytest.fixture(scope="module")
+def city(tmp_path_factory):
+    result, meta, folder = simulated(tmp_path_factory, "city", 21, duration_s=90.0)
+    run = load_run(result.run_toml)
+    pre = preprocess(run)
+    return run, pre, meta, truth_table(folder)
+
+
+def test_road_grade_from_gnss_heights_follows_the_simulated_road(city):
+    run, pre, _, truth = city
+    epochs = pre.epochs[pre.epochs.fixed]
+    grade = road_grade(epochs.t_rel_s.to_numpy(), epochs[["e_m", "n_m", "u_m"]].to_numpy())
+    true = np.interp(epochs.t_rel_s.to_numpy() + pre.t0_s, truth.gps_time_s.to_numpy(), truth.grade.to_numpy())
+    error = grade - true  # every epoch, the stops included
+    assert np.sqrt(np.mean(error**2)) < ATOL_GRADE
+    assert np.max(np.abs(true)) > 10 * ATOL_GRADE  # the road has a grade worth removing
+
+
+def test_grade_from_one_rts_pass_beats_the_epoch_wise_heights(city):
+    run, pre, _, truth = city
+    epochs = pre.epochs[pre.epochs.fixed]
+    t = epochs.t_rel_s.to_numpy()
+    true = np.interp(t + pre.t0_s, truth.gps_time_s.to_numpy(), truth.grade.to_numpy())
+    epoch_wise = road_grade(t, epochs[["e_m", "n_m", "u_m"]].to_numpy()) - true
+    smoothed = road_grade(*smoothed_track(run.model, filter_inputs(run, pre)), t) - true
+    assert np.sqrt(np.mean(smoothed**2)) < MAX_TRACK_GRADE_RATIO * np.sqrt(np.mean(epoch_wise**2))
+
+
+def test_restored_city_drive_leaves_a_lf_a_few_millimetres_per_second_squared(city):
+    run, pre, meta, _ = city
+    inputs = filter_inputs(run, pre)
+    r = inputs.restoration
+    np.testing.assert_allclose(r.offset_mps2, meta["accelerometer"]["bias_mps2"], atol=ATOL_OFFSET_MPS2)
+    truth = truth_at(run.truth, inputs.t0_s + inputs.accel_t_rel_s)
+    true_enu = truth[["ae_mps2", "an_mps2"]].to_numpy()
+    b, a = signal.butter(2, 1.0, fs=RATE_HZ)  # the low frequencies a_lf stands for, sensor noise off
+    restored = signal.filtfilt(b, a, inputs.accel_enu_mps2 - true_enu, axis=0)
+    raw = signal.filtfilt(b, a, np.column_stack(rotate_accelerometer(
+        run.accel.ax_mps2, run.accel.ay_mps2, inputs.theta_rad)) - true_enu, axis=0)
+    inner = slice(2000, -2000)  # filtfilt's own edges
+    assert np.sqrt(np.mean(restored[inner] ** 2)) < MAX_RESIDUAL_MPS2
+    assert np.sqrt(np.mean(raw[inner] ** 2)) > MIN_RAW_MPS2
+
+
+def test_as_recorded_option_leaves_the_samples_alone(city, tmp_path):
+    run, pre, _, _ = city
+    import dataclasses
+    plain = dataclasses.replace(run, preprocessing={**run.preprocessing, "accelerometer": "as-recorded"})
+    inputs = filter_inputs(plain, pre)
+    assert inputs.restoration is None
+    np.testing.assert_array_equal(inputs.accel_xy_mps2[:, 0], run.accel.ax_mps2)
+
+
+def _rewrite(folder, old, new):
+    text = (folder / "run.toml").read_text()
+    assert old in text
+    (folder / "run.toml").write_text(text.replace(old, new))
+
+
+def test_a_corner_above_nyquist_names_the_run_file(tmp_path_factory):
+    result, _, folder = simulated(tmp_path_factory, "static", 1, duration_s=5.0)
+    _rewrite(folder, "highpass_hz = 0.2", "highpass_hz = 900.0")
+    with pytest.raises(PhasefusionError, match=r"run\.toml.*highpass_hz = 900.*Nyquist"):
+        load_run(result.run_toml)
+
+
+def test_an_unknown_accelerometer_option_names_the_run_file(tmp_path_factory):
+    result, _, folder = simulated(tmp_path_factory, "static", 2, duration_s=5.0)
+    text = (folder / "run.toml").read_text()
+    text += '\n[preprocessing]\naccelerometer = "dc"\n' if "[preprocessing]" not in text else ""
+    (folder / "run.toml").write_text(text)
+    run = load_run(result.run_toml)
+    with pytest.raises(PhasefusionError, match=r"run\.toml.*accelerometer must be 'restore' or 'as-recorded'"):
+        filter_inputs(run, preprocess(run))
