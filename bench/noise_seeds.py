@@ -6,9 +6,12 @@ draws only the noise (GNSS and accelerometer). The sky has no atmosphere and the
 model's own elevation law, so the measurement model is exact. Printed per quantity: the error's
 spread over the seeds against the estimator's σ (1 when σ is honest for this trajectory), the
 RMS error against σ, and the spread of the mean error over seeds (the trajectory's own bias).
-Measured 2026-12-13 (city, 6 seeds, 60 s): position 0.89-0.94 σ, velocity 0.68-0.72 σ, the mean
-at its sampling level (no trajectory bias): about half of the velocity variance is the random-walk
-acceleration's share of P, which a smooth drive lacks.
+Measured 2026-12-13 (city, 6 seeds, 60 s), as recorded: position 0.89-0.94 σ, velocity 0.68-0.72 σ:
+about half of the velocity variance was the Gauss-Markov a_lf's share, which a smooth drive lacks.
+With the accelerometer restored (phasefusion/accel_restore.py): spread over seeds e/n 0.94/0.99 σ,
+ve/vn 0.94/0.90 σ, RMS 1.03-1.14 σ; the mean over seeds, 0.56-0.79 σ against a sampling level of
+0.37-0.41, is this trajectory's own error (the grade's 20 m window on its road); vu stays 0.71 σ
+(no accelerometer in the vertical: a random walk on a smooth road).
 """
 
 import argparse
@@ -34,8 +37,8 @@ from phasefusion.sim.simulate import SimulationOptions, simulate  # noqa: E402
 PHASE_M = (0.0006, 0.0005)  # a, b of σ² = a² + b²/sin²(el), what tune finds on the simulated receivers
 COLUMNS = ("e_m", "n_m", "u_m", "ve_mps", "vn_mps", "vu_mps")
 TRAJECTORY_SEED = 1234
-MODEL = dict(accel_rw_psd_m2ps5=(0.27, 0.33, 0.0006), lf_rate_per_s=0.29, lf_sigma_mps2=0.61,
-             accel_sigma_mps2=0.02)  # tune's figures on city seed 1 (120 s)
+MODEL = dict(accel_rw_psd_m2ps5=(0.10, 0.20, 0.0005), lf_rate_per_s=0.083, lf_sigma_mps2=0.0057,
+             accel_sigma_mps2=0.02)  # tune's figures on city seed 1 (120 s), accelerometer restored
 
 
 def _fixed_drive(scenario: str):

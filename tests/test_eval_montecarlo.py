@@ -39,11 +39,15 @@ ESTIMATORS = ("filter", "batch")
 # paper runs with the model tuned once on a calibration drive (paper seed 100, 900 s), as a user would
 PAPER_MODEL = Path(mc.__file__).with_name("models") / "paper.toml"
 PAPER_XFAIL = pytest.mark.xfail(strict=True, reason=(
-    "velocity σ is too large on paper: with the calibrated model, 20 × 20 s pool to k=2 coverage of position "
-    "0.96/0.96/0.98 (filter) and 0.94/0.94/0.97 (batch) but of velocity 0.99-0.998, NEES velocity 1.6 against 3. "
-    "Over noise seeds on one fixed trajectory (white noise of exactly the modelled σ) the smoothed velocity error "
-    "is 0.70 σ: about half of P_vv is the random-walk acceleration's share, which a smooth drive does not have, "
-    "and scaling α or σ_lf keeps that share (measured 2026-12-13)"))
+    "paper, 20 × 20 s, model calibrated on paper seed 100 with the accelerometer restored (measured "
+    "2026-12-13): horizontal position and speed are inside the band for the filter (e/n 0.940/0.939, speed "
+    "0.965) but not the vertical velocity (0.996) nor the batch position (e/n 0.846/0.847); NEES velocity "
+    "1.79 (filter) and 1.91 (batch) against [2.86, 3.14], NEES position 3.04 (in) and 4.76. Two causes, "
+    "each measured: the vertical has no accelerometer, and a random-walk acceleration on a smooth road "
+    "profile makes σ(v_u) too large for the smoother, too small for the filter (60 s runs: vu coverage "
+    "0.996 and 0.899); and on 20 s the geometry-free ionosphere fit is not significant, so the differential "
+    "ionosphere stays in and biases the smoothed position by 0.2-0.3 mm (seed 0: coverage e/n 0.82/0.66, "
+    "0.97/0.93 with the ionosphere switched off)"))
 
 
 def _result_text(out, seed):

@@ -23,6 +23,7 @@ Z_FIT = 4.0  # every row's I within four of its σ from the fit's covariance (on
 ATOL_BIAS_M = 0.3e-3  # the filter's mean position error once the ionosphere is removed
 MIN_BIAS_WITHOUT_M = 0.5e-3  # ... and without: the effect the correction is for (0.63, 0.87 mm)
 BASELINE_EN_M = np.array([2500.0, 1800.0])
+MIN_AZIMUTH_EFFECT_M = 0.2e-3  # one ray's azimuth off by 0.02° at a 1000 km reach, 1 mm/km of gradient
 
 
 def _rows(rng, n):
@@ -40,18 +41,22 @@ def test_design_equals_the_simulators_thin_shell_ionosphere():
     atmos = Atmosphere(vtec_tecu=15.0, vtec_gradient_tecu_per_km=(0.006, -0.004), vtec_rate_tecu_per_s=2e-4)
     frame = LocalFrame(reference_position_ecef_m())
     per_tecu_m = IONO_K / FREQ_L1_HZ**2
-    stec_rov = ionosphere_stec_tecu(atmos, frame, np.column_stack([rover, np.zeros(len(t))]), el_rov, az, t)
+    az_rov = az + 3.7e-4  # the rover's ray, in the frame's axes, differs by parallax and convergence
+    stec_rov = ionosphere_stec_tecu(atmos, frame, np.column_stack([rover, np.zeros(len(t))]), el_rov, az_rov, t)
     stec_ref = ionosphere_stec_tecu(atmos, frame, np.zeros((len(t), 3)), el_ref, az, t)
     x = per_tecu_m * np.array([15.0, 0.006e-3, -0.004e-3, 2e-4])
-    np.testing.assert_allclose(ionosphere_design(el_rov, el_ref, az, rover, t) @ x,
+    np.testing.assert_allclose(ionosphere_design(el_rov, el_ref, az_rov, az, rover, t) @ x,
                                per_tecu_m * (stec_rov - stec_ref), atol=ATOL_SHELL_M)
+    # the same azimuth for both rays (the rover's own, as before 2026-12-13) is a millimetre-class error
+    same = ionosphere_design(el_rov, el_ref, az_rov, az_rov, rover, t) @ x
+    assert np.max(np.abs(same - per_tecu_m * (stec_rov - stec_ref))) > MIN_AZIMUTH_EFFECT_M
 
 
 def test_fit_recovers_the_ionosphere_of_every_row_under_noise_and_datum_constants():
     rng = np.random.default_rng(4)
     n = 20_000
     el_rov, el_ref, az, rover, t = _rows(rng, n)
-    design = ionosphere_design(el_rov, el_ref, az, rover, t)
+    design = ionosphere_design(el_rov, el_ref, az, az, rover, t)
     x_true = np.array([2.4, 1.1e-6, -0.7e-6, 3e-5])  # 15 TECU, ~1 mm/km, a slow drift
     iono = design @ x_true
     datum = (t > 400.0).astype(int)  # two data, each with its own L1-L2 constant
@@ -80,7 +85,7 @@ def test_fit_recovers_the_ionosphere_of_every_row_under_noise_and_datum_constant
 
 def test_too_few_fixed_rows_give_no_fit_and_no_correction():
     el_rov, el_ref, az, rover, t = _rows(np.random.default_rng(5), MIN_ROWS - 1)
-    design = ionosphere_design(el_rov, el_ref, az, rover, t)
+    design = ionosphere_design(el_rov, el_ref, az, az, rover, t)
     fit, estimate = fit_ionosphere(np.ones((t.size, 2)), np.ones(t.size, bool), np.zeros(t.size, int),
                                    np.ones(t.size), design)
     assert fit is None and np.all(estimate == 0.0)
@@ -112,7 +117,7 @@ def test_without_an_ionosphere_the_fit_is_not_applied():
     rng = np.random.default_rng(8)
     n = 4_000  # 10 s of 20 Hz with 20 rows an epoch: what the model scenario's short runs hold
     el_rov, el_ref, az, rover, t = _rows(rng, n)
-    design = ionosphere_design(el_rov, el_ref, az, rover, t)
+    design = ionosphere_design(el_rov, el_ref, az, az, rover, t)
     var = np.full(n, 2 * 3e-3**2)
     rho = rng.uniform(2e7, 2.5e7, n)
     phases = np.column_stack([rho, rho]) + np.sqrt(var)[:, None] * rng.standard_normal((n, 2))

@@ -69,13 +69,18 @@ def slant_factor(elevation_rad):
     return 1.0 / np.sqrt(1.0 - ratio**2), EARTH_RADIUS_M * (np.pi / 2 - elevation_rad - np.arcsin(ratio))
 
 
-def ionosphere_design(elevation_rov_rad, elevation_ref_rad, azimuth_rad, rover_en_m, t_rel_s) -> np.ndarray:
-    """(m, 4) columns of I in (V0, g_e, g_n, V̇): the reference antenna at the origin of the plane."""
+def ionosphere_design(elevation_rov_rad, elevation_ref_rad, azimuth_rov_rad, azimuth_ref_rad, rover_en_m,
+                      t_rel_s) -> np.ndarray:
+    """(m, 4) columns of I in (V0, g_e, g_n, V̇): the reference antenna at the origin of the plane.
+
+    Elevations in each antenna's own horizon (the slant through the shell), azimuths of each ray in
+    the reference's ENU axes (where the plane's pierce points lie: 1000 km out, the rover's own
+    north, turned by the meridians' convergence, would put its pierce point 400 m astray).
+    """
     m_rov, reach_rov = slant_factor(elevation_rov_rad)
     m_ref, reach_ref = slant_factor(elevation_ref_rad)
-    direction = np.column_stack([np.sin(azimuth_rad), np.cos(azimuth_rad)])
-    ipp_rov = rover_en_m + reach_rov[:, None] * direction
-    ipp_ref = reach_ref[:, None] * direction
+    ipp_rov = rover_en_m + reach_rov[:, None] * np.column_stack([np.sin(azimuth_rov_rad), np.cos(azimuth_rov_rad)])
+    ipp_ref = reach_ref[:, None] * np.column_stack([np.sin(azimuth_ref_rad), np.cos(azimuth_ref_rad)])
     dm = m_rov - m_ref
     return np.column_stack([dm, m_rov * ipp_rov[:, 0] - m_ref * ipp_ref[:, 0],
                             m_rov * ipp_rov[:, 1] - m_ref * ipp_ref[:, 1], dm * t_rel_s])

@@ -341,7 +341,9 @@ def preprocess(run: Run, options: PreprocessOptions | None = None, progress=None
     corrected = uncorrected - ambiguity * WAVELENGTHS_M
     iono_fit = None
     if options.ionosphere == "geometry-free":
-        design = ionosphere_design(sd.elevation_rad, sd.elevation_ref_rad, sd.azimuth_rad,
+        ray_rov = sd.sat_rov_enu_m - approx_enu[sd.epoch]  # both rays in the frame's axes
+        design = ionosphere_design(sd.elevation_rad, sd.elevation_ref_rad, np.arctan2(ray_rov[:, 0], ray_rov[:, 1]),
+                                   np.arctan2(sd.sat_ref_enu_m[:, 0], sd.sat_ref_enu_m[:, 1]),
                                    approx_enu[sd.epoch, :2], times[sd.epoch])
         iono_fit, iono = fit_ionosphere(corrected, fixed & masked, datum, var_phase, design)
         if iono_fit is not None and iono_fit.applied:

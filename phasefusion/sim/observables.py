@@ -137,7 +137,13 @@ class ReceiverSetup:
 
 
 def ionosphere_stec_tecu(atmos: Atmosphere, frame: LocalFrame, rx_enu_m, elevation, azimuth, t_rel_s):
-    """Slant TEC along each ray: thin shell at 350 km, VTEC a plane in the pierce point's position."""
+    """Slant TEC along each ray: thin shell at 350 km, VTEC a plane in the pierce point's position.
+
+    ``elevation`` is in the receiver's own horizon (the ray's angle through the shell), ``azimuth``
+    the ray's direction in the frame's axes (where the plane lies): 3 km from the origin the
+    receiver's own north has turned by the meridians' convergence, 0.02°, which at a pierce point
+    1000 km out moves it by 400 m.
+    """
     ratio = EARTH_RADIUS_M / (EARTH_RADIUS_M + SHELL_HEIGHT_M) * np.cos(elevation)
     central_angle = np.pi / 2 - elevation - np.arcsin(ratio)
     reach_m = EARTH_RADIUS_M * central_angle  # horizontal distance receiver → pierce point
@@ -214,7 +220,9 @@ def simulate_receiver(setup: ReceiverSetup, eph: BroadcastEphemeris, t0_s: float
         lat, h = lat_rx[keep], h_rx[keep]
         tropo = slant_delay_m(lat, h, elevation, atmos.relative_humidity, atmos.pressure_offset_hpa,
                               atmos.temperature_offset_k)
-        stec = ionosphere_stec_tecu(atmos, frame, frame.enu_from_ecef(rx_rows), elevation, azimuth, t_rows)
+        rx_enu = frame.enu_from_ecef(rx_rows)
+        ray_enu = frame.enu_from_ecef(sat_ecef[keep]) - rx_enu  # the ray in the frame's axes, where the plane lies
+        stec = ionosphere_stec_tecu(atmos, frame, rx_enu, elevation, np.arctan2(ray_enu[:, 0], ray_enu[:, 1]), t_rows)
     else:
         tropo = np.zeros(m)
         stec = np.zeros(m)
