@@ -39,15 +39,14 @@ ESTIMATORS = ("filter", "batch")
 # paper runs with the model tuned once on a calibration drive (paper seed 100, 900 s), as a user would
 PAPER_MODEL = Path(mc.__file__).with_name("models") / "paper.toml"
 PAPER_XFAIL = pytest.mark.xfail(strict=True, reason=(
-    "paper, 20 × 20 s, model calibrated on paper seed 100 with the accelerometer restored (measured "
-    "2026-12-13): horizontal position and speed are inside the band for the filter (e/n 0.940/0.939, speed "
-    "0.965) but not the vertical velocity (0.996) nor the batch position (e/n 0.846/0.847); NEES velocity "
-    "1.79 (filter) and 1.91 (batch) against [2.86, 3.14], NEES position 3.04 (in) and 4.76. Two causes, "
-    "each measured: the vertical has no accelerometer, and a random-walk acceleration on a smooth road "
-    "profile makes σ(v_u) too large for the smoother, too small for the filter (60 s runs: vu coverage "
-    "0.996 and 0.899); and on 20 s the geometry-free ionosphere fit is not significant, so the differential "
-    "ionosphere stays in and biases the smoothed position by 0.2-0.3 mm (seed 0: coverage e/n 0.82/0.66, "
-    "0.97/0.93 with the ionosphere switched off)"))
+    "paper, 20 × 20 s, model calibrated on paper seed 100 with the accelerometer restored and the "
+    "ionosphere fitted with the code prior (measured 2026-12-13): horizontal position and speed are "
+    "inside the band for both (filter e/n 0.960/0.957, speed 0.964; batch 0.961/0.954, 0.961; NEES "
+    "position 2.70 [2.87, 3.13] and 2.76 [2.55, 3.48]), the velocity is not: ve/vn 0.984/0.986 and "
+    "0.980/0.980, vu 0.996 and 0.997, NEES velocity 1.79 [2.86, 3.14] and 1.90 [2.82, 3.18]. The vertical "
+    "has no accelerometer, and a random-walk acceleration on a smooth road profile makes σ(v_u) too large "
+    "(60 s runs: vu coverage 0.996 smoothed, 0.899 filtered); half of each 20 s run stands still, where the "
+    "horizontal velocity's σ from the Gauss-Markov a_lf is more than its error"))
 
 
 def _result_text(out, seed):

@@ -27,8 +27,11 @@ MAX_VERTICAL_OFFSET_M = 3e-3
 MIN_FIX_RATIO = 0.98
 # RTKLIB's float iono-free static run (pos1-ionoopt=dual-freq, RTKLIB 2.4.3 b34 from Debian) moves
 # its answer by (-10, +18, -21) mm ENU, σ (19, 30, 10) mm in ECEF; our thin-shell fit moves ours
-# by (-3.4, +8.4) mm horizontally (15° mask): the same direction, within RTKLIB's float σ
-IONO_SHIFT_HORIZONTAL_M = (-0.0034, 0.0084)
+# by (-1.0, +2.5) mm horizontally (15° mask): the same direction, within RTKLIB's float σ. (The
+# phase alone put V0 at 24 TECU with a 2.4 mm/km northward gradient and moved it (-3.4, +8.4) mm;
+# with the reference's geometry-free code as the prior, 8.9 ± 0.9 TECU and 0.4 mm/km: the phase of
+# 120 epochs could not tell V0 from its drift.)
+IONO_SHIFT_HORIZONTAL_M = (-0.0010, 0.0025)
 ATOL_IONO_SHIFT_M = 1e-3
 
 
@@ -84,7 +87,7 @@ def test_qc_json_keys(run, capsys, tmp_path):
 
 
 def test_ionosphere_fit_moves_the_baseline_as_rtklib_iono_free_does(run):
-    """The thin shell fitted to the fixed L1 - L2 (24-30 TECU, 1.5 mm/km) moves the mean baseline north-west."""
+    """The thin shell fitted to the fixed L1 - L2 and the reference's code moves the mean baseline north-west."""
     run15 = dataclasses.replace(run, model=run.model.replace(elevation_mask_deg=15.0))
     means = []
     for iono in ("none", "geometry-free"):

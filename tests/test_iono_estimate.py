@@ -8,8 +8,8 @@ from scipy import stats
 from kalman_baseline.solve import filter_run
 from phasefusion.constants import FREQ_L1_HZ, GAMMA_L1_L2
 from phasefusion.frames import LocalFrame
-from phasefusion.gnss.iono_estimate import (MIN_ROWS, SIGNIFICANCE, apply_ionosphere, fit_ionosphere,
-                                            ionosphere_design)
+from phasefusion.gnss.iono_estimate import (MIN_ROWS, SIGNIFICANCE, apply_ionosphere, code_prior, fit_ionosphere,
+                                            ionosphere_design, slant_factor)
 from phasefusion.gnss.preprocess import PreprocessOptions, preprocess
 from phasefusion.run import load_run
 from phasefusion.sim.observables import IONO_K, Atmosphere, ionosphere_stec_tecu
@@ -23,6 +23,8 @@ Z_FIT = 4.0  # every row's I within four of its σ from the fit's covariance (on
 ATOL_BIAS_M = 0.3e-3  # the filter's mean position error once the ionosphere is removed
 MIN_BIAS_WITHOUT_M = 0.5e-3  # ... and without: the effect the correction is for (0.63, 0.87 mm)
 BASELINE_EN_M = np.array([2500.0, 1800.0])
+ATOL_V0_SHORT_M = 0.1  # V0 on a 20 s paper drive with the code prior (measured 0.033 m = 0.2 TECU)
+ATOL_GRADIENT_SHORT = 5e-8  # its gradient, m/m (measured 1.6e-8; the gradients are ~1e-6)
 MIN_AZIMUTH_EFFECT_M = 0.2e-3  # one ray's azimuth off by 0.02° at a 1000 km reach, 1 mm/km of gradient
 
 
@@ -124,3 +126,35 @@ def test_without_an_ionosphere_the_fit_is_not_applied():
     fit, estimate = fit_ionosphere(phases, np.ones(n, bool), np.zeros(n, int), var, design)
     assert not fit.applied and np.all(estimate == 0.0)
     assert fit.f_statistic < stats.f.isf(SIGNIFICANCE, 4, n - 5)
+
+
+def test_code_prior_recovers_the_shell_and_its_covariance_is_honest():
+    rng = np.random.default_rng(9)
+    n = 4_000
+    el_rov, el_ref, az, rover, t = _rows(rng, n)
+    x_true = np.array([2.4, 1.1e-6, -0.7e-6, 3e-5])
+    m_ref, reach = slant_factor(el_ref)
+    ipp = reach[:, None] * np.column_stack([np.sin(az), np.cos(az)])
+    slant = m_ref * (x_true[0] + ipp @ x_true[1:3] + x_true[3] * t)  # the reference's own L1 delay
+    tgd = rng.normal(0.0, 2.0, n)  # c·T_GD, metres
+    b_rx = 1.7  # the receiver's inter-frequency code bias
+    var = (0.3 / np.sin(el_ref)) ** 2
+    p1 = 2.2e7 + slant + tgd + np.sqrt(var) * rng.standard_normal(n)
+    p2 = 2.2e7 + GAMMA_L1_L2 * (slant + tgd) + (GAMMA_L1_L2 - 1.0) * b_rx + np.sqrt(var) * rng.standard_normal(n)
+    x, cov = code_prior(np.column_stack([p1, p2]), tgd, el_ref, az, t, var, rng.integers(1, 12, n))
+    z = (x - x_true) / np.sqrt(np.diag(cov))
+    assert np.max(np.abs(z)) < Z_FIT
+    assert np.sqrt(cov[0, 0]) < 0.1  # metres of V0 from 4000 rows of metre-level code (measured 0.057)
+
+
+def test_on_a_short_drive_the_code_prior_gives_the_shell_the_phase_alone_cannot(tmp_path_factory):
+    result, meta, folder = simulated(tmp_path_factory, "paper", 0, duration_s=20.0)
+    run = load_run(result.run_toml)
+    fit = preprocess(run).facts["ionosphere"]
+    per_tecu_m = IONO_K / FREQ_L1_HZ**2
+    atmos = meta["atmosphere"]
+    assert fit["code_prior"] and fit["applied"]
+    assert fit["f_statistic"] < 5.0  # the phase alone: nothing significant in 20 s
+    assert abs(fit["vertical_m"] - per_tecu_m * atmos["vtec_tecu"]) < ATOL_V0_SHORT_M
+    gradient = per_tecu_m * np.array(atmos["vtec_gradient_tecu_per_km"]) * 1e-3
+    assert np.max(np.abs(np.array([fit["gradient_e"], fit["gradient_n"]]) - gradient)) < ATOL_GRADIENT_SHORT

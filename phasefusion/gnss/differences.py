@@ -83,6 +83,9 @@ class SingleDifferences:
         elevation_rad, azimuth_rad: (m,) seen from the rover; elevation_ref_rad: from the reference.
         sat_clock_m: (m,) c(δt^s(tx_rov) - δt^s(tx_ref)), added to the differences.
         mapping: (m,) tropospheric mapping m(el) at the rover.
+        code_ref_m: (m, 2) the reference receiver's own L1 and L2 code (its geometry-free
+            combination measures the absolute slant ionosphere: ``iono_estimate.code_prior``);
+        tgd_m: (m,) c·T_GD of the satellite (broadcast), the code's inter-frequency bias.
     """
 
     epoch: np.ndarray
@@ -97,6 +100,8 @@ class SingleDifferences:
     elevation_ref_rad: np.ndarray
     sat_clock_m: np.ndarray
     mapping: np.ndarray
+    code_ref_m: np.ndarray
+    tgd_m: np.ndarray
 
     @property
     def geometry_free_m(self) -> np.ndarray:
@@ -151,6 +156,7 @@ def single_differences(rover: Observations, reference: Observations, paired: Pai
         elevation_rad=elevation, azimuth_rad=azimuth, elevation_ref_rad=elevation_ref,
         sat_clock_m=SPEED_OF_LIGHT_MPS * (clock_rov - clock_ref),
         mapping=black_eisner_mapping(elevation),
+        code_ref_m=reference.code_m[ref_rows], tgd_m=SPEED_OF_LIGHT_MPS * eph.tgd_s[record],
     )
 
 

@@ -24,11 +24,19 @@ plane in the pierce point's horizontal position plus a drift in time),
 with M the shell's slant factor and p the pierce points, is linear in (V0, g_e, g_n, V̇) and is
 fitted by weighted least squares to every fixed row of the run, c removed per datum. Four
 numbers from the whole run carry next to no noise into the phases; what the plane does not
-describe (travelling disturbances, scintillation) is left. The fit is applied only where the data
-show an ionosphere — the F test of the four parameters against none at ``SIGNIFICANCE`` — so a
-short run or a sky without one is not given the fit's noise (measured: on the atmosphere-free
-`model` scenario, 10 s runs, an unconditional fit raised the position NEES from 2.9 to 5.5). The simulator's ionosphere is of this family,
-so on simulated drives the fit is near exact; on real data it removes the large-scale part.
+describe (travelling disturbances, scintillation) is left.
+
+The phase sees V0 and V̇ only through the slant factors' small difference between the antennas,
+so on a short run it cannot tell them apart (20 s of `paper`: F = 1.6, not significant, and the
+ionosphere left in biased the smoothed position 0.2-0.3 mm). The reference receiver's own
+geometry-free code measures the absolute slant delay, whole sky at once (``code_prior``); its fit
+is the prior the phase fit is combined with, and with it the estimate is always applied. Without
+code on both frequencies the phase fit is applied only where the data show an ionosphere — the F
+test of the four parameters against none at ``SIGNIFICANCE`` — so a sky without one is not given
+the fit's noise (measured: on the atmosphere-free `model` scenario, 10 s runs, an unconditional
+fit raised the position NEES from 2.9 to 5.5; those runs now say ionosphere = "none"). The
+simulator's ionosphere is of this family, so on simulated drives the fit is near exact; on real
+data it removes the large-scale part.
 """
 
 from __future__ import annotations
@@ -50,8 +58,9 @@ SIGNIFICANCE = 1e-3  # false-alarm rate of the F test that decides whether the f
 class IonosphereFit:
     """The fitted shell: L1 vertical delay V0 (m) at the reference's zenith pierce point, its
     gradient (m per m east, north), its drift (m/s), the post-fit RMS of (L1 - L2)/(γ - 1), the
-    F statistic of the fit against no ionosphere, and whether it was applied (F above its
-    critical value at ``SIGNIFICANCE``)."""
+    F statistic of the phase fit against no ionosphere, whether it was applied (F above its
+    critical value at ``SIGNIFICANCE``, or always with a code prior), and whether the reference's
+    geometry-free code gave a prior (``code_prior``)."""
 
     vertical_m: float
     gradient_e: float
@@ -61,6 +70,7 @@ class IonosphereFit:
     rms_m: float
     f_statistic: float
     applied: bool
+    code_prior: bool = False
 
 
 def slant_factor(elevation_rad):
@@ -86,8 +96,59 @@ def ionosphere_design(elevation_rov_rad, elevation_ref_rad, azimuth_rov_rad, azi
                             m_rov * ipp_rov[:, 1] - m_ref * ipp_ref[:, 1], dm * t_rel_s])
 
 
+def code_prior(code_ref_m, tgd_m, elevation_ref_rad, azimuth_ref_rad, t_rel_s, var_code_m2, prn):
+    """(x (4,), covariance (4, 4)) of the shell's (V0, g_e, g_n, V̇) from the reference's own code, or None.
+
+    Undifferenced, the geometry-free code measures the absolute slant delay: with the broadcast
+    T_GD (P1 carries c·T_GD, P2 γ·c·T_GD)
+
+        (P2 - P1) / (γ - 1) - c·T_GD = M(el) V(p, t) + b_rx,
+
+    b_rx the receiver's own inter-frequency code bias, one constant. Its metre-level noise is
+    beaten down by the whole sky of rows: on a 20 s drive V0 to about 0.2 TECU, which the phase
+    alone (through the slant-factor differences of a 3 km baseline only) cannot reach. Real code
+    also carries a constant per satellite that T_GD does not hold (C1 against P1 biases, a static
+    antenna's multipath): their spread σ_b is measured from the per-satellite mean residuals (less
+    what the noise puts there) and its effect on the shell added to the covariance (a consider
+    term), so a sky with such biases gives a weak prior. The noise part is scaled by the
+    within-satellite variance factor where that exceeds one.
+
+    Args:
+        code_ref_m: (m, 2) P1, P2 of the reference (NaN where absent); tgd_m: (m,) c·T_GD.
+        elevation_ref_rad, azimuth_ref_rad: (m,) the reference's rays; t_rel_s: (m,).
+        var_code_m2: (m,) one code observation's variance; prn: (m,) the satellite of each row.
+    """
+    p1, p2 = code_ref_m[:, 0], code_ref_m[:, 1]
+    rows = np.flatnonzero(np.isfinite(p1) & np.isfinite(p2) & np.isfinite(tgd_m))
+    if rows.size < MIN_ROWS:
+        return None
+    y = (p2[rows] - p1[rows]) / (GAMMA_L1_L2 - 1.0) - tgd_m[rows]
+    m_ref, reach = slant_factor(elevation_ref_rad[rows])
+    ipp = reach[:, None] * np.column_stack([np.sin(azimuth_ref_rad[rows]), np.cos(azimuth_ref_rad[rows])])
+    A = np.column_stack([m_ref, m_ref * ipp[:, 0], m_ref * ipp[:, 1], m_ref * t_rel_s[rows], np.ones(rows.size)])
+    w = (GAMMA_L1_L2 - 1.0) ** 2 / (2.0 * var_code_m2[rows])  # (P2 - P1)/(γ - 1): 2 var/(γ - 1)²
+    scale = np.maximum(np.linalg.norm(A, axis=0), 1e-300)
+    As = A * np.sqrt(w)[:, None] / scale
+    u, *_ = np.linalg.lstsq(As, y * np.sqrt(w), rcond=None)
+    residual = y - A @ (u / scale)
+    sats, sat = np.unique(prn[rows], return_inverse=True)
+    count = np.bincount(sat)
+    mean = np.bincount(sat, weights=residual) / count
+    within = residual - mean[sat]
+    factor = max(float(np.sum(w * within**2)) / max(rows.size - sats.size - A.shape[1], 1), 1.0)
+    noise_of_mean = np.bincount(sat, weights=factor / w) / count**2
+    sigma_b_sq = max(float(np.mean(mean**2 - noise_of_mean)), 0.0)
+    N_inv = np.linalg.inv(As.T @ As)
+    cov = N_inv * factor
+    gain = N_inv @ (As * np.sqrt(w)[:, None]).T  # u = gain @ y: each row's pull on the scaled unknowns
+    per_satellite = np.stack([np.bincount(sat, weights=g) for g in gain])  # (5, satellites)
+    cov += sigma_b_sq * per_satellite @ per_satellite.T  # a constant per satellite, consider term
+    cov /= np.outer(scale, scale)
+    return u[:4] / scale[:4], cov[:4, :4]
+
+
 def fit_ionosphere(corrected_m: np.ndarray, use: np.ndarray, datum: np.ndarray, var_m2: np.ndarray,
-                   design: np.ndarray) -> tuple[IonosphereFit | None, np.ndarray]:
+                   design: np.ndarray, prior=None) -> tuple[IonosphereFit | None, np.ndarray]:
     """The shell fitted to the fixed rows and I of every row (m), or (None, zeros) with too few rows.
 
     Args:
@@ -95,6 +156,10 @@ def fit_ionosphere(corrected_m: np.ndarray, use: np.ndarray, datum: np.ndarray, 
         use: (m,) rows whose both ambiguities are fixed; datum: (m,) their datum.
         var_m2: (m,) a single difference's phase variance (the weights: 1/var).
         design: (m, 4) from ``ionosphere_design``.
+        prior: (x, covariance) from ``code_prior``, or None. With it the estimate is the phase fit
+            and the prior combined (the phase's weights scaled by its own post-fit variance
+            factor), and it is always applied: where the phase sees nothing significant, the code
+            still knows the shell.
     """
     rows = np.flatnonzero(use & np.all(np.isfinite(corrected_m), axis=1))
     if rows.size < MIN_ROWS:
@@ -112,15 +177,25 @@ def fit_ionosphere(corrected_m: np.ndarray, use: np.ndarray, datum: np.ndarray, 
     sw = np.sqrt(w)
     yd, Ad = demeaned(y), demeaned(A)
     scale = np.maximum(np.linalg.norm(Ad, axis=0), 1e-300)  # columns of very different size (m vs m/m)
-    x, *_ = np.linalg.lstsq(Ad * sw[:, None] / scale, yd * sw, rcond=None)
-    x /= scale
+    As = Ad * sw[:, None] / scale
+    u, *_ = np.linalg.lstsq(As, yd * sw, rcond=None)
+    x = u / scale
     post = yd - Ad @ x
     rss_fit, rss_none = float(np.sum(w * post**2)), float(np.sum(w * yd**2))
     dof = rows.size - groups.size - x.size
     f_statistic = (rss_none - rss_fit) / x.size / (rss_fit / dof)
     applied = bool(f_statistic > stats.f.isf(SIGNIFICANCE, x.size, dof))
+    if prior is not None:  # N = AᵀWA/σ0² + Σp⁻¹, in the scaled unknowns u = x·scale
+        x_prior, cov_prior = prior
+        information = np.linalg.inv(cov_prior * np.outer(scale, scale))
+        sigma0_sq = rss_fit / dof
+        N = As.T @ As / sigma0_sq + information
+        u = np.linalg.solve(N, As.T @ (yd * sw) / sigma0_sq + information @ (x_prior * scale))
+        x = u / scale
+        post = yd - Ad @ x
+        applied = True
     fit = IonosphereFit(*(float(v) for v in x), rows.size, float(np.sqrt(np.mean(post**2))), float(f_statistic),
-                        applied)
+                        applied, prior is not None)
     return fit, (design @ x if applied else np.zeros(corrected_m.shape[0]))
 
 

@@ -28,7 +28,7 @@ from .ambiguity import AmbiguityResult, resolve_ambiguities
 from .differences import (WAVELENGTHS_M, PairedEpochs, SingleDifferences, pair_epochs, single_differences,
                           troposphere_difference_m)
 from .ephemeris import MAX_TOE_DISTANCE_S
-from .iono_estimate import apply_ionosphere, fit_ionosphere, ionosphere_design
+from .iono_estimate import apply_ionosphere, code_prior, fit_ionosphere, ionosphere_design
 from .rinex_nav import read_navigation
 from .rinex_obs import read_observations
 from .slips import detect_slips, tdcp_slips
@@ -345,7 +345,10 @@ def preprocess(run: Run, options: PreprocessOptions | None = None, progress=None
         design = ionosphere_design(sd.elevation_rad, sd.elevation_ref_rad, np.arctan2(ray_rov[:, 0], ray_rov[:, 1]),
                                    np.arctan2(sd.sat_ref_enu_m[:, 0], sd.sat_ref_enu_m[:, 1]),
                                    approx_enu[sd.epoch, :2], times[sd.epoch])
-        iono_fit, iono = fit_ionosphere(corrected, fixed & masked, datum, var_phase, design)
+        az_ref = np.arctan2(sd.sat_ref_enu_m[:, 0], sd.sat_ref_enu_m[:, 1])
+        prior = code_prior(np.where(masked[:, None], sd.code_ref_m, np.nan), sd.tgd_m, sd.elevation_ref_rad, az_ref,
+                           times[sd.epoch], undifferenced_variance_m2(model, sd.elevation_ref_rad, "code"), sd.prn)
+        iono_fit, iono = fit_ionosphere(corrected, fixed & masked, datum, var_phase, design, prior)
         if iono_fit is not None and iono_fit.applied:
             # L1 and L2 now differ by another constant per datum: share τ again
             ambiguity = _common_clock_on_both_frequencies(apply_ionosphere(corrected, iono), ambiguity, fixed, datum)
