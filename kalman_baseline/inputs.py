@@ -2,8 +2,9 @@
 
 θ in eq. (1), the angle from East to the accelerometer's x axis, is the vehicle's course over
 ground (from the epoch-wise fixed GNSS baselines, differentiated by a quadratic Savitzky-Golay
-filter over ``COURSE_SMOOTHING_S``: at 2 m/s² a 0.2° error in θ is 0.007 m/s² across track, as much
-as a restored accelerometer's whole low-frequency error) plus the mounting yaw; below
+filter over ``COURSE_SMOOTHING_S``: an eighth of the noise of central differences at 20 Hz; at
+2 m/s² a 0.2° error in θ is 0.007 m/s² across track, as much as a restored accelerometer's whole
+low-frequency error) plus the mounting yaw; below
 ``min_speed_mps`` (1 m/s by default: at 2 cm/s velocity noise the course is then good to 1°) the
 course is undefined and the last good one is held (before the first, the first is used). A run
 file's constant ``theta_deg`` replaces all of this.
@@ -14,6 +15,10 @@ Given the model, the road's grade is then taken from the heights of one RTS pass
 restored run (whose vertical is GNSS-only: no accelerometer in it) instead of the epoch-wise
 baselines: half the grade error (1.4e-4 against 2.7e-4 on `city` seed 2), which on a 300 s city
 drive moves the smoothed speed's k=2 coverage from 0.85 to 0.94, the filter's from 0.92 to 0.96.
+So the inputs of every estimator, the forward filter's too, depend on the whole run — as the
+ambiguities, the ionosphere fit and θ's interpolation already did: this is post-processing, and
+the filter is causal in its own recursion, not in its inputs. (Tests and ``bench/kalman.py`` that
+call ``filter_inputs`` without a model get the epoch-wise grade.)
 """
 
 from __future__ import annotations
@@ -22,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from phasefusion.accel_restore import Restoration, restore, smoothed_velocity_enu_mps
+from phasefusion.accel_restore import Restoration, RestorationError, restore, smoothed_velocity_enu_mps
 from phasefusion.errors import PhasefusionError
 from phasefusion.gnss.preprocess import Preprocessed, run_options
 from phasefusion.measurements import rotate_accelerometer
@@ -30,7 +35,7 @@ from phasefusion.model import StateModel
 from phasefusion.run import Run
 
 MIN_SPEED_MPS = 1.0
-COURSE_SMOOTHING_S = 0.5  # a quarter of the noise of central differences; zero-phase, so no lag in turns
+COURSE_SMOOTHING_S = 0.5  # zero-phase, so no lag in turns
 
 
 @dataclass(frozen=True)
@@ -133,7 +138,7 @@ def filter_inputs(run: Run, pre: Preprocessed, model: StateModel | None = None,
                 try:
                     r = restore(accel_t, accel_xy[:, 0], accel_xy[:, 1], theta, run.accel_highpass_hz,
                                 np.radians(run.mounting_yaw_deg), t_epoch[good], baseline[good], track)
-                except ValueError as error:
+                except RestorationError as error:
                     raise PhasefusionError(run.path, f"{error}; or set [preprocessing] accelerometer = "
                                                      f"\"as-recorded\"") from None
                 xy = np.column_stack([r.ax_mps2, r.ay_mps2])
@@ -158,5 +163,6 @@ def smoothed_track(model: StateModel, inputs: FilterInputs):
     _, x, _ = rts_smooth_fast(model, inputs, covariance="marginal")
     t = np.array([epoch.t_rel_s for epoch in inputs.gnss])
     t = t[(t >= inputs.accel_t_rel_s[0]) & (t <= inputs.accel_t_rel_s[-1])]
-    nearest = np.clip(np.searchsorted(inputs.accel_t_rel_s, t), 0, inputs.accel_t_rel_s.size - 1)
+    # one sample per epoch (an accelerometer dropout or a slow sensor can give two epochs one sample)
+    nearest = np.unique(np.clip(np.searchsorted(inputs.accel_t_rel_s, t), 0, inputs.accel_t_rel_s.size - 1))
     return inputs.accel_t_rel_s[nearest], x[nearest, :3]

@@ -20,18 +20,19 @@ from .simruns import simulated, truth_table
 RATE_HZ = 1000.0
 CORNER_HZ = 0.2
 ATOL_INVERSE_MPS2 = 1e-6  # trapezoid vs the bilinear coupling: (π f_c/f_s)²/3 = 1.3e-7 of ω∫y
-ATOL_FIT = 1e-9  # noise-free offsets from exact double integrals (float64 on ~1e4 m positions)
+ATOL_FIT = 1e-6  # noise-free offsets from trapezoid double integrals at 1 kHz (measured ~1e-9)
 ATOL_GRADE = 1e-3  # du/ds from mm heights over 20 m of road (measured 0.17e-3 RMS on the city drive)
+MIN_CORNER_RESIDUAL_RATIO = 5.0  # a 5 % wrong corner against the right one (measured 0.86 m against 0.055 m)
 MAX_TRACK_GRADE_RATIO = 0.6  # the RTS heights' grade error over the epoch-wise one's (measured 0.36)
 ATOL_OFFSET_MPS2 = 1e-3  # the fitted output offset against the simulated one (measured 0.07e-3)
-MAX_RESIDUAL_MPS2 = 0.01  # the restored run's error below 1 Hz (measured 0.004), against the
+MAX_RESIDUAL_MPS2 = 0.01  # the restored run's error below 1 Hz (measured 0.0019), against the
 MIN_RAW_MPS2 = 0.1  # ... the as-recorded sensor's, which misses everything below 0.2 Hz (0.59)
 
 
 def _smooth_force(rng, n):
-    """A smooth specific force (n, 2): a few slow sinusoids and a step, as a drive's would be."""
+    """A smooth specific force (n, 2): a constant and a few slow sinusoids, as a drive's would be."""
     t = np.arange(n) / RATE_HZ
-    f = np.zeros((n, 2))
+    f = np.tile(rng.uniform(0.5, 1.0, 2), (n, 1))  # what the coupling takes away first
     for axis in range(2):
         for period, amplitude in zip(rng.uniform(2.0, 40.0, 4), rng.uniform(0.1, 2.0, 4)):
             f[:, axis] += amplitude * np.sin(2 * np.pi * t / period + rng.uniform(0, 2 * np.pi))
@@ -41,7 +42,7 @@ def _smooth_force(rng, n):
 def test_restore_dc_inverts_the_simulators_first_order_coupling():
     t, f = _smooth_force(np.random.default_rng(1), 60_000)
     y = np.column_stack([highpass(f[:, j], CORNER_HZ, RATE_HZ) for j in range(2)])
-    assert np.max(np.abs(y.mean(axis=0))) < 0.2 * np.max(np.abs(f.mean(axis=0)) + 0.1)  # AC: low part gone
+    assert np.max(np.abs(y.mean(axis=0))) < 0.2 * np.min(np.abs(f.mean(axis=0)))  # AC: its mean is gone
     restored = restore_dc(t, y, CORNER_HZ)
     np.testing.assert_allclose(restored, f - f[0], atol=ATOL_INVERSE_MPS2)
 
@@ -55,22 +56,24 @@ def test_an_offset_after_the_coupling_becomes_the_ramp_b_plus_omega_b_t():
     np.testing.assert_allclose(restored, expected, atol=ATOL_INVERSE_MPS2)
 
 
-def test_fit_offsets_recovers_constant_and_ramp_through_a_turning_vehicle():
+def test_fit_offsets_recovers_constant_ramp_corner_and_dropout_steps_through_a_turning_vehicle():
     rng = np.random.default_rng(3)
     t = np.arange(40_000) / RATE_HZ
     theta = 0.3 + 0.05 * t + 0.4 * np.sin(t / 5.0)  # turning: the sensor axes rotate in ENU
     _, force = _smooth_force(rng, t.size)
-    c0, c1 = np.array([0.05, -0.02]), np.array([0.004, 0.001])
+    shape = np.column_stack([np.sin(t / 3.0), np.cos(t / 7.0)])  # an error shape, e.g. ∫y for the corner
+    c0, c1, k, d = np.array([0.05, -0.02]), np.array([0.004, 0.001]), np.array([0.03, -0.01]), np.array([0.1, 0.2])
     truth_e, truth_n = rotate_accelerometer(force[:, 0], force[:, 1], theta)
-    p = np.column_stack([truth_e, truth_n])
     from scipy import integrate
-    r = integrate.cumulative_trapezoid(integrate.cumulative_trapezoid(p, t, axis=0, initial=0), t, axis=0, initial=0)
+    r = integrate.cumulative_trapezoid(integrate.cumulative_trapezoid(np.column_stack([truth_e, truth_n]), t, axis=0,
+                                                                      initial=0), t, axis=0, initial=0)
     r += np.array([10.0, -20.0]) + np.outer(t, [3.0, 1.0])
     gnss = np.arange(0, t.size, 50)  # 20 Hz epochs
-    recorded = force + c0 + c1 * t[:, None]
-    c0_fit, c1_fit, rms = fit_offsets(t, recorded, theta, t[gnss], r[gnss])
-    np.testing.assert_allclose(c0_fit, c0, atol=ATOL_FIT * 1e3)
-    np.testing.assert_allclose(c1_fit, c1, atol=ATOL_FIT * 1e3)
+    recorded = force + c0 + c1 * t[:, None] + k * shape + d * (t >= 25.0)[:, None]
+    coefficients, correction, rms = fit_offsets(t, recorded, theta, t[gnss], r[gnss], extra_xy=(shape,),
+                                                step_times_s=(25.0,))
+    np.testing.assert_allclose(coefficients, np.vstack([c0, c1, k, d]), atol=ATOL_FIT)
+    np.testing.assert_allclose(recorded - correction, force, atol=ATOL_FIT)
     assert rms < 1e-6
 
 
@@ -81,6 +84,7 @@ def test_grade_force_is_gravity_along_the_tilted_forward_axis_in_sensor_axes():
     forward = 9.80665 * np.sin(np.arctan(grade))
     np.testing.assert_allclose(np.hypot(f[:, 0], f[:, 1]), np.abs(forward), rtol=1e-12)
     np.testing.assert_allclose(f[:, 0], np.cos(yaw) * forward, rtol=1e-12)  # x is 3° off forward
+    np.testing.assert_allclose(f[:, 1], -np.sin(yaw) * forward, rtol=1e-12)  # y: forward seen 3° to the right
 
 
 @pytest.fixture(scope="module")
@@ -156,4 +160,51 @@ def test_an_unknown_accelerometer_option_names_the_run_file(tmp_path_factory):
     (folder / "run.toml").write_text(text)
     run = load_run(result.run_toml)
     with pytest.raises(PhasefusionError, match=r"run\.toml.*accelerometer must be 'restore' or 'as-recorded'"):
+        preprocess(run)  # where the run's options are read, before any estimator
+
+
+def test_a_run_too_short_to_restore_says_so_and_how_to_go_on(tmp_path_factory):
+    result, _, _ = simulated(tmp_path_factory, "static", 3, duration_s=3.0)
+    run = load_run(result.run_toml)
+    with pytest.raises(PhasefusionError, match=r"run\.toml.*over 3\.0 s.*need 20 over 5 s.*as-recorded"):
         filter_inputs(run, preprocess(run))
+
+
+def _low_frequency_error(inputs, run):
+    truth = truth_at(run.truth, inputs.t0_s + inputs.accel_t_rel_s)
+    b, a = signal.butter(2, 1.0, fs=RATE_HZ)
+    error = signal.filtfilt(b, a, inputs.accel_enu_mps2 - truth[["ae_mps2", "an_mps2"]].to_numpy(), axis=0)
+    return np.sqrt(np.mean(error[2000:-2000] ** 2))
+
+
+def test_a_dropout_in_the_accelerometer_gets_its_own_constant(city):
+    import dataclasses
+    run, pre, _, _ = city
+    t = run.accel.gps_time_s - pre.t0_s
+    keep = ~((t > 40.0) & (t < 41.0))  # a second of samples lost
+    accel = dataclasses.replace(run.accel, **{f: getattr(run.accel, f)[keep] for f in ("gps_time_s", "ax_mps2", "ay_mps2")})
+    inputs = filter_inputs(dataclasses.replace(run, accel=accel), pre)
+    assert inputs.restoration.dropouts == 1
+    assert _low_frequency_error(inputs, run) < MAX_RESIDUAL_MPS2
+
+
+def test_a_datasheet_corner_five_percent_off_shows_in_the_fit_residual(city):
+    import dataclasses
+    run, pre, _, _ = city
+    right = filter_inputs(run, pre).restoration.residual_rms_m
+    wrong = filter_inputs(dataclasses.replace(run, accel_highpass_hz=1.05 * CORNER_HZ), pre).restoration.residual_rms_m
+    assert wrong > MIN_CORNER_RESIDUAL_RATIO * right
+
+
+def test_the_grade_at_five_hertz_and_highway_speed(paper_clean):
+    result, _, folder = paper_clean
+    run = load_run(result.run_toml)
+    pre = preprocess(run)
+    truth = truth_table(folder)
+    epochs = pre.epochs[pre.epochs.fixed]
+    t = epochs.t_rel_s.to_numpy()
+    grade = road_grade(t, epochs[["e_m", "n_m", "u_m"]].to_numpy())
+    true = np.interp(t + pre.t0_s, truth.gps_time_s.to_numpy(), truth.grade.to_numpy())
+    fast = np.interp(t + pre.t0_s, truth.gps_time_s.to_numpy(), truth.speed_kmh.to_numpy()) > 90.0
+    assert fast.sum() > 20  # the drive is at highway speed, where epochs are 5 m apart
+    assert np.sqrt(np.mean((grade - true)[fast] ** 2)) < ATOL_GRADE
