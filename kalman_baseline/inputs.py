@@ -11,14 +11,9 @@ file's constant ``theta_deg`` replaces all of this.
 
 An accelerometer whose run file declares its AC coupling (``highpass_hz``) has its low frequencies
 restored first (``phasefusion.accel_restore``), unless [preprocessing] accelerometer = "as-recorded".
-Given the model, the road's grade is then taken from the heights of one RTS pass over the
-restored run (whose vertical is GNSS-only: no accelerometer in it) instead of the epoch-wise
-baselines: half the grade error (1.4e-4 against 2.7e-4 on `city` seed 2), which on a 300 s city
-drive moves the smoothed speed's k=2 coverage from 0.85 to 0.94, the filter's from 0.92 to 0.96.
-So the inputs of every estimator, the forward filter's too, depend on the whole run — as the
-ambiguities, the ionosphere fit and θ's interpolation already did: this is post-processing, and
-the filter is causal in its own recursion, not in its inputs. (Tests and ``bench/kalman.py`` that
-call ``filter_inputs`` without a model get the epoch-wise grade.)
+(The road's grade was once taken from one RTS pass's heights instead of the epoch-wise baselines:
+with the 40 m window along the road that gained 0.007 of smoothed speed coverage on `city` seed 2
+for an extra RTS pass per estimator call, and was dropped.)
 """
 
 from __future__ import annotations
@@ -31,7 +26,6 @@ from phasefusion.accel_restore import Restoration, RestorationError, restore, sm
 from phasefusion.errors import PhasefusionError
 from phasefusion.gnss.preprocess import Preprocessed, run_options
 from phasefusion.measurements import rotate_accelerometer
-from phasefusion.model import StateModel
 from phasefusion.run import Run
 
 MIN_SPEED_MPS = 1.0
@@ -95,12 +89,11 @@ def course_theta_rad(epoch_t_rel_s, velocity_enu_mps, t_rel_s, mounting_yaw_rad,
     return np.interp(t_rel_s, epoch_t_rel_s, np.unwrap(course)) + mounting_yaw_rad
 
 
-def filter_inputs(run: Run, pre: Preprocessed, model: StateModel | None = None,
-                  min_speed_mps: float = MIN_SPEED_MPS) -> FilterInputs:
+def filter_inputs(run: Run, pre: Preprocessed, min_speed_mps: float = MIN_SPEED_MPS) -> FilterInputs:
     """Collect a run's accelerometer samples (restored, rotated) and fixed GNSS epochs for the estimators.
 
-    ``model``, if given, runs the RTS pass whose heights give the road's grade (module docstring);
-    without it the grade comes from the epoch-wise baselines.
+    They depend on the whole run (the restoration's offsets, like the ambiguities, the ionosphere fit
+    and θ's interpolation): this is post-processing; the filter is causal in its own recursion.
     """
     m = pre.measurements
     fixed = m[m.fixed & (m.elevation_rad >= np.radians(run.model.elevation_mask_deg)) & np.isfinite(m.phase_m)]
@@ -134,35 +127,13 @@ def filter_inputs(run: Run, pre: Preprocessed, model: StateModel | None = None,
                                      np.radians(run.mounting_yaw_deg), min_speed_mps)
         accel_xy = np.column_stack([run.accel.ax_mps2, run.accel.ay_mps2])
         if run.accel_highpass_hz is not None and run_options(run).accelerometer == "restore":
-            def restored_inputs(track=None):
-                try:
-                    r = restore(accel_t, accel_xy[:, 0], accel_xy[:, 1], theta, run.accel_highpass_hz,
-                                np.radians(run.mounting_yaw_deg), t_epoch[good], baseline[good], track)
-                except RestorationError as error:
-                    raise PhasefusionError(run.path, f"{error}; or set [preprocessing] accelerometer = "
-                                                     f"\"as-recorded\"") from None
-                xy = np.column_stack([r.ax_mps2, r.ay_mps2])
-                return FilterInputs(pre.t0_s, accel_t, np.column_stack(rotate_accelerometer(xy[:, 0], xy[:, 1], theta)),
-                                    theta, tuple(gnss), float(pre.facts["interval_s"]), xy, r)
-
-            inputs = restored_inputs()
-            return inputs if model is None else restored_inputs(smoothed_track(model, inputs))
+            try:
+                restored = restore(accel_t, accel_xy[:, 0], accel_xy[:, 1], theta, run.accel_highpass_hz,
+                                   np.radians(run.mounting_yaw_deg), t_epoch[good], baseline[good])
+            except RestorationError as error:
+                raise PhasefusionError(run.path, f"{error}; or set [preprocessing] accelerometer = "
+                                                 f"\"as-recorded\"") from None
+            accel_xy = np.column_stack([restored.ax_mps2, restored.ay_mps2])
         accel_enu = np.column_stack(rotate_accelerometer(accel_xy[:, 0], accel_xy[:, 1], theta))
     return FilterInputs(pre.t0_s, accel_t, accel_enu, theta, tuple(gnss), float(pre.facts["interval_s"]),
                         accel_xy, restored)
-
-
-def smoothed_track(model: StateModel, inputs: FilterInputs):
-    """(t_s, r_enu_m) at the fixed GNSS epochs from one compiled RTS pass over the inputs.
-
-    Only where there was GNSS: through an outage the pass's heights are a random walk's guess,
-    and ``road_grade`` bridges the gap itself.
-    """
-    from .fast_rts import rts_smooth_fast  # the estimator, for its heights: imported when used
-
-    _, x, _ = rts_smooth_fast(model, inputs, covariance="marginal")
-    t = np.array([epoch.t_rel_s for epoch in inputs.gnss])
-    t = t[(t >= inputs.accel_t_rel_s[0]) & (t <= inputs.accel_t_rel_s[-1])]
-    # one sample per epoch (an accelerometer dropout or a slow sensor can give two epochs one sample)
-    nearest = np.unique(np.clip(np.searchsorted(inputs.accel_t_rel_s, t), 0, inputs.accel_t_rel_s.size - 1))
-    return inputs.accel_t_rel_s[nearest], x[nearest, :3]

@@ -37,7 +37,7 @@ def filter_run(run: Run, model: StateModel | None = None, smooth_rts: bool = Fal
     """
     model = run.model if model is None else model
     pre = preprocess(run) if pre is None else pre
-    inputs = filter_inputs(run, pre, model)
+    inputs = filter_inputs(run, pre)
     if smooth_rts:
         result, x, P = rts_smooth_fast(model, inputs, differences=differences, covariance="marginal")
     else:

@@ -28,7 +28,11 @@ from .measurements import rotate_accelerometer
 
 STANDARD_GRAVITY_MPS2 = 9.80665
 GRADE_SPACING_M = 0.5  # the distance grid the heights are resampled onto
-GRADE_WINDOW_M = 20.0  # Savitzky-Golay window along the road for du/ds (cubic: no bias from curvature)
+# Savitzky-Golay window along the road for du/ds, cubic. Grade error against the simulated road (an
+# RTS pass's heights, 300 s): 20 m 1.66e-4 / 2.61e-4 (city seed 2 / paper seed 2), 40 m 1.04e-4 /
+# 1.77e-4, 60 m 2.94e-4 / 7.05e-4: the noise falls until the road's shortest waves (80 m) bend.
+# From the epoch-wise heights, which the restoration uses, 40 m gives 1.55e-4 / 1.97e-4.
+GRADE_WINDOW_M = 40.0
 STOPPED_SPEED_MPS = 0.2  # below this the distance travelled stops growing (velocity noise is ~1 cm/s)
 SPEED_SMOOTHING_S = 1.0
 MIN_FIT_EPOCHS = 20  # the offsets have 8 unknowns with the start position and velocity
@@ -113,7 +117,7 @@ def _grade_of_distance(s_m: np.ndarray, u_m: np.ndarray, gaps_s_m=()):
 
     Each stretch of road between two outages (``gaps_s_m``: the distance where each outage
     begins) is resampled onto a 0.5 m grid and differentiated by a cubic Savitzky-Golay filter
-    over 20 m; across an outage the road is a cubic Hermite between the heights and slopes at its
+    over 40 m; across an outage the road is a cubic Hermite between the heights and slopes at its
     two ends, so its grade is smooth through the gap instead of jumping to the chord's. A stretch
     of a single epoch has no slope of its own: the bridge passes over it.
     """
@@ -155,7 +159,7 @@ def road_grade(t_s: np.ndarray, r_enu_m: np.ndarray, t_query_s: np.ndarray | Non
     The height is a function of where the vehicle is on the road, so a stop keeps the grade of the
     place it stands on, and noise in time does not enter (``_grade_of_distance``). Between epochs,
     and through an outage, the distance travelled is a cubic Hermite in time through the epochs'
-    distances and speeds: exact for constant acceleration. A run that moves less than 20 m has no
+    distances and speeds: exact for constant acceleration. A run that moves less than 40 m has no
     measurable grade: zero.
     """
     t_query_s = t_s if t_query_s is None else t_query_s
@@ -235,7 +239,7 @@ class RestorationError(ValueError):
 
 
 def restore(t_s, ax_mps2, ay_mps2, theta_rad, corner_hz: float, mounting_yaw_rad: float,
-            gnss_t_s, gnss_enu_m, track=None) -> Restoration:
+            gnss_t_s, gnss_enu_m) -> Restoration:
     """The accelerometer of a run with its coupling inverted, offsets fitted and grade removed.
 
     Args:
@@ -247,8 +251,6 @@ def restore(t_s, ax_mps2, ay_mps2, theta_rad, corner_hz: float, mounting_yaw_rad
             corner 5 % off leaves about 0.04 m/s²: it shows as a larger ``residual_rms_m``.
         mounting_yaw_rad: sensor x axis from the vehicle's forward axis, CCW.
         gnss_t_s (k,), gnss_enu_m (k, 3): the fixed epoch-wise baselines, in time order.
-        track: (t_s (j,), r_enu_m (j, 3)) a smoothed trajectory to take the road's grade from
-            instead of the epoch-wise baselines (their heights are noisier: see ``filter_inputs``).
     Raises:
         RestorationError: fewer than MIN_FIT_EPOCHS fixed epochs, or less than MIN_FIT_SPAN_S of
         them, inside the accelerometer's span.
@@ -259,7 +261,7 @@ def restore(t_s, ax_mps2, ay_mps2, theta_rad, corner_hz: float, mounting_yaw_rad
         raise RestorationError(f"{np.count_nonzero(inside)} fixed GNSS epochs over {span:.1f} s inside the "
                                f"accelerometer's span (need {MIN_FIT_EPOCHS} over {MIN_FIT_SPAN_S:g} s) to "
                                f"restore its low frequencies")
-    grade = road_grade(*((gnss_t_s, gnss_enu_m) if track is None else track), t_s)
+    grade = road_grade(gnss_t_s, gnss_enu_m, t_s)
     y = np.column_stack([ax_mps2, ay_mps2])
     since_s = t_s - t_s[0]  # the integral of eq. (R1) starts at the first sample
     integral = integrate.cumulative_trapezoid(y, since_s, axis=0, initial=0.0)

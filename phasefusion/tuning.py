@@ -245,14 +245,10 @@ def gnss_acceleration(pre: Preprocessed):
 
 
 def identify_run(run, pre: Preprocessed) -> Tuning:
-    """``identify`` on a run with an accelerometer, its samples and θ as the filter takes them (``filter_inputs``).
-
-    A restored accelerometer's grade comes from an RTS pass with the run's own model (defaults and
-    its [model] table): the model being identified is not known yet.
-    """
+    """``identify`` on a run with an accelerometer, its samples and θ as the filter takes them (``filter_inputs``)."""
     from kalman_baseline.inputs import filter_inputs  # θ: course over ground + mounting yaw, or theta_deg
 
-    inputs = filter_inputs(run, pre, run.model)
+    inputs = filter_inputs(run, pre)
     return identify(pre, inputs.accel_t_rel_s, inputs.accel_xy_mps2[:, 0], inputs.accel_xy_mps2[:, 1],
                     inputs.theta_rad)
 

@@ -68,7 +68,7 @@ def smooth_run(run: Run, model: StateModel | None = None, solver: str = "batch",
         raise ValueError(f"solver must be one of {SOLVERS}, not {solver!r}")
     model = run.model if model is None else model
     pre = preprocess(run) if pre is None else pre
-    inputs = filter_inputs(run, pre, model)
+    inputs = filter_inputs(run, pre)
     forward = forward_filter_fast(model, inputs, differences=differences, covariance="marginal")
     layout = interval_layout(inputs)
     stages = tqdm(total=4, desc="smooth", unit="stage", disable=not progress)

@@ -7,7 +7,7 @@ import pytest
 from scipy import signal
 
 from eval.metrics import truth_at
-from kalman_baseline.inputs import filter_inputs, smoothed_track
+from kalman_baseline.inputs import filter_inputs
 from phasefusion.accel_restore import fit_offsets, grade_force_mps2, restore_dc, road_grade
 from phasefusion.errors import PhasefusionError
 from phasefusion.gnss.preprocess import preprocess
@@ -21,9 +21,8 @@ RATE_HZ = 1000.0
 CORNER_HZ = 0.2
 ATOL_INVERSE_MPS2 = 1e-6  # trapezoid vs the bilinear coupling: (π f_c/f_s)²/3 = 1.3e-7 of ω∫y
 ATOL_FIT = 1e-6  # noise-free offsets from trapezoid double integrals at 1 kHz (measured ~1e-9)
-ATOL_GRADE = 1e-3  # du/ds from mm heights over 20 m of road (measured 0.17e-3 RMS on the city drive)
+ATOL_GRADE = 1e-3  # du/ds from mm heights over 40 m of road (measured 0.08e-3 RMS on the city drive)
 MIN_CORNER_RESIDUAL_RATIO = 5.0  # a 5 % wrong corner against the right one (measured 0.86 m against 0.055 m)
-MAX_TRACK_GRADE_RATIO = 0.6  # the RTS heights' grade error over the epoch-wise one's (measured 0.36)
 ATOL_OFFSET_MPS2 = 1e-3  # the fitted output offset against the simulated one (measured 0.07e-3)
 MAX_RESIDUAL_MPS2 = 0.01  # the restored run's error below 1 Hz (measured 0.0019), against the
 MIN_RAW_MPS2 = 0.1  # ... the as-recorded sensor's, which misses everything below 0.2 Hz (0.59)
@@ -103,16 +102,6 @@ def test_road_grade_from_gnss_heights_follows_the_simulated_road(city):
     error = grade - true  # every epoch, the stops included
     assert np.sqrt(np.mean(error**2)) < ATOL_GRADE
     assert np.max(np.abs(true)) > 10 * ATOL_GRADE  # the road has a grade worth removing
-
-
-def test_grade_from_one_rts_pass_beats_the_epoch_wise_heights(city):
-    run, pre, _, truth = city
-    epochs = pre.epochs[pre.epochs.fixed]
-    t = epochs.t_rel_s.to_numpy()
-    true = np.interp(t + pre.t0_s, truth.gps_time_s.to_numpy(), truth.grade.to_numpy())
-    epoch_wise = road_grade(t, epochs[["e_m", "n_m", "u_m"]].to_numpy()) - true
-    smoothed = road_grade(*smoothed_track(run.model, filter_inputs(run, pre)), t) - true
-    assert np.sqrt(np.mean(smoothed**2)) < MAX_TRACK_GRADE_RATIO * np.sqrt(np.mean(epoch_wise**2))
 
 
 def test_restored_city_drive_leaves_a_lf_a_few_millimetres_per_second_squared(city):
