@@ -33,6 +33,7 @@ GRADE_SPACING_M = 0.5  # the distance grid the heights are resampled onto
 # 1.77e-4, 60 m 2.94e-4 / 7.05e-4: the noise falls until the road's shortest waves (80 m) bend.
 # From the epoch-wise heights, which the restoration uses, 40 m gives 1.55e-4 / 1.97e-4.
 GRADE_WINDOW_M = 40.0
+MIN_GRADE_WINDOW_M = 10.0  # a shorter drive takes half its length (20 s of `paper` moves 40 m)
 STOPPED_SPEED_MPS = 0.2  # below this the distance travelled stops growing (velocity noise is ~1 cm/s)
 SPEED_SMOOTHING_S = 1.0
 MIN_FIT_EPOCHS = 20  # the offsets have 8 unknowns with the start position and velocity
@@ -112,17 +113,17 @@ def regular_stretches(x: np.ndarray, max_step: float) -> list:
     return list(zip(np.r_[0, breaks], np.r_[breaks, x.size]))
 
 
-def _grade_of_distance(s_m: np.ndarray, u_m: np.ndarray, gaps_s_m=()):
+def _grade_of_distance(s_m: np.ndarray, u_m: np.ndarray, gaps_s_m=(), window_m: float = GRADE_WINDOW_M):
     """du/ds as a function of s, from heights u at increasing distances s (unique).
 
     Each stretch of road between two outages (``gaps_s_m``: the distance where each outage
     begins) is resampled onto a 0.5 m grid and differentiated by a cubic Savitzky-Golay filter
-    over 40 m; across an outage the road is a cubic Hermite between the heights and slopes at its
+    over ``window_m``; across an outage the road is a cubic Hermite between the heights and slopes at its
     two ends, so its grade is smooth through the gap instead of jumping to the chord's. A stretch
     of a single epoch has no slope of its own: the bridge passes over it.
     """
     knots_s, knots_slope = [], []
-    window = int(round(GRADE_WINDOW_M / GRADE_SPACING_M)) | 1
+    window = int(round(window_m / GRADE_SPACING_M)) | 1
     ends = []  # (s, smoothed u, slope) at the first and last point of each stretch
     cuts = np.unique(np.searchsorted(s_m, np.asarray(gaps_s_m, float), side="right"))
     cuts = cuts[(cuts > 0) & (cuts < s_m.size)]
@@ -159,19 +160,20 @@ def road_grade(t_s: np.ndarray, r_enu_m: np.ndarray, t_query_s: np.ndarray | Non
     The height is a function of where the vehicle is on the road, so a stop keeps the grade of the
     place it stands on, and noise in time does not enter (``_grade_of_distance``). Between epochs,
     and through an outage, the distance travelled is a cubic Hermite in time through the epochs'
-    distances and speeds: exact for constant acceleration. A run that moves less than 40 m has no
-    measurable grade: zero.
+    distances and speeds: exact for constant acceleration. A run that moves less than 80 m takes half
+    its distance as the window; one that moves less than 20 m has no measurable grade: zero.
     """
     t_query_s = t_s if t_query_s is None else t_query_s
     s, speed = travelled_distance_m(t_s, r_enu_m)
-    if s[-1] < GRADE_WINDOW_M:
+    window_m = min(GRADE_WINDOW_M, 0.5 * s[-1])  # a short drive: half of what it travelled
+    if window_m < MIN_GRADE_WINDOW_M:
         return np.zeros(np.shape(t_query_s))
     s_unique, first = np.unique(s, return_index=True)
     counts = np.diff(np.r_[first, s.size])
     u_mean = np.add.reduceat(r_enu_m[:, 2], first) / counts  # a stop: its heights averaged
     dt = float(np.median(np.diff(t_s)))
     outages = np.flatnonzero(np.diff(t_s) > 1.5 * dt)  # the epoch before each gap in time
-    grade_of = _grade_of_distance(s_unique, u_mean, s[outages])
+    grade_of = _grade_of_distance(s_unique, u_mean, s[outages], window_m)
     distance = interpolate.CubicHermiteSpline(t_s, s, speed)(np.clip(t_query_s, t_s[0], t_s[-1]))
     return grade_of(np.maximum.accumulate(distance))  # the spline can dip a hair between stopped epochs
 

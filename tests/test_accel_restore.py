@@ -185,15 +185,29 @@ def test_a_datasheet_corner_five_percent_off_shows_in_the_fit_residual(city):
     assert wrong > MIN_CORNER_RESIDUAL_RATIO * right
 
 
-def test_the_grade_at_five_hertz_and_highway_speed(paper_clean):
-    result, _, folder = paper_clean
+def _epoch_grades(result, folder):
+    """(grade from the fixed epoch-wise baselines, the simulated road's, speed km/h) at each fixed epoch."""
     run = load_run(result.run_toml)
     pre = preprocess(run)
     truth = truth_table(folder)
     epochs = pre.epochs[pre.epochs.fixed]
     t = epochs.t_rel_s.to_numpy()
+    at = t + pre.t0_s
     grade = road_grade(t, epochs[["e_m", "n_m", "u_m"]].to_numpy())
-    true = np.interp(t + pre.t0_s, truth.gps_time_s.to_numpy(), truth.grade.to_numpy())
-    fast = np.interp(t + pre.t0_s, truth.gps_time_s.to_numpy(), truth.speed_kmh.to_numpy()) > 90.0
+    return (grade, np.interp(at, truth.gps_time_s.to_numpy(), truth.grade.to_numpy()),
+            np.interp(at, truth.gps_time_s.to_numpy(), truth.speed_kmh.to_numpy()))
+
+
+def test_the_grade_at_five_hertz_and_highway_speed(paper_clean):
+    grade, true, speed = _epoch_grades(*paper_clean[::2])
+    fast = speed > 90.0
     assert fast.sum() > 20  # the drive is at highway speed, where epochs are 5 m apart
     assert np.sqrt(np.mean((grade - true)[fast] ** 2)) < ATOL_GRADE
+
+
+def test_a_short_drive_takes_half_its_distance_as_the_grade_window(tmp_path_factory):
+    """20 s of `paper` moves about 40 m: with the full 40 m window its grade came out zero."""
+    result, _, folder = simulated(tmp_path_factory, "paper", 0, duration_s=20.0)
+    grade, true, _ = _epoch_grades(result, folder)
+    assert np.max(np.abs(true)) > 10 * ATOL_GRADE
+    assert np.sqrt(np.mean((grade - true) ** 2)) < ATOL_GRADE

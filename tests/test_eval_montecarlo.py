@@ -41,9 +41,9 @@ PAPER_MODEL = Path(mc.__file__).with_name("models") / "paper.toml"
 PAPER_XFAIL = pytest.mark.xfail(strict=True, reason=(
     "paper, 20 × 20 s, model calibrated on paper seed 100 with the accelerometer restored and the "
     "ionosphere fitted with the code prior (measured 2026-12-13): horizontal position and speed are "
-    "inside the band for both (filter e/n 0.960/0.957, speed 0.964; batch 0.961/0.954, 0.961; NEES "
-    "position 2.70 [2.87, 3.13] and 2.76 [2.55, 3.48]), the velocity is not: ve/vn 0.984/0.986 and "
-    "0.980/0.980, vu 0.996 and 0.997, NEES velocity 1.79 [2.86, 3.14] and 1.90 [2.82, 3.18]. The vertical "
+    "inside the band for both (filter e/n 0.959/0.956, speed 0.960; batch 0.960/0.955, 0.958; NEES "
+    "position 2.71 [2.87, 3.13] and 2.78 [2.55, 3.48]), the velocity is not: ve/vn 0.982/0.985 and "
+    "0.978/0.979, vu 0.996 and 0.997, NEES velocity 1.83 [2.86, 3.15] and 1.93 [2.71, 3.30]. The vertical "
     "has no accelerometer, and a random-walk acceleration on a smooth road profile makes σ(v_u) too large "
     "(60 s runs: vu coverage 0.996 smoothed, 0.899 filtered); half of each 20 s run stands still, where the "
     "horizontal velocity's σ from the Gauss-Markov a_lf is more than its error"))
