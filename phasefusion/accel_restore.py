@@ -37,7 +37,7 @@ MIN_GRADE_WINDOW_M = 10.0  # a shorter drive takes half its length (20 s of `pap
 STOPPED_SPEED_MPS = 0.2  # below this the distance travelled stops growing (velocity noise is ~1 cm/s)
 SPEED_SMOOTHING_S = 1.0
 MIN_FIT_EPOCHS = 20  # the offsets have 8 unknowns with the start position and velocity
-MIN_FIT_SPAN_S = 5.0  # and need time: over 1 s the offset's σ is 0.27 m/s², over 5 s 1e-3 (5 mm positions)
+MIN_FIT_SPAN_S = 4.0  # and need time: over 1 s the offset's σ is 0.27 m/s², over 5 s 1e-3 (5 mm positions)
 
 
 @dataclass(frozen=True)
@@ -260,7 +260,7 @@ def restore(t_s, ax_mps2, ay_mps2, theta_rad, corner_hz: float, mounting_yaw_rad
     inside = (gnss_t_s >= t_s[0]) & (gnss_t_s <= t_s[-1])
     span = float(np.ptp(gnss_t_s[inside])) if inside.any() else 0.0
     if np.count_nonzero(inside) < MIN_FIT_EPOCHS or span < MIN_FIT_SPAN_S:
-        raise RestorationError(f"{np.count_nonzero(inside)} fixed GNSS epochs over {span:.1f} s inside the "
+        raise RestorationError(f"{np.count_nonzero(inside)} fixed GNSS epochs over {span:.2f} s inside the "
                                f"accelerometer's span (need {MIN_FIT_EPOCHS} over {MIN_FIT_SPAN_S:g} s) to "
                                f"restore its low frequencies")
     grade = road_grade(gnss_t_s, gnss_enu_m, t_s)

@@ -155,7 +155,7 @@ def test_an_unknown_accelerometer_option_names_the_run_file(tmp_path_factory):
 def test_a_run_too_short_to_restore_says_so_and_how_to_go_on(tmp_path_factory):
     result, _, _ = simulated(tmp_path_factory, "static", 3, duration_s=3.0)
     run = load_run(result.run_toml)
-    with pytest.raises(PhasefusionError, match=r"run\.toml.*over 3\.0 s.*need 20 over 5 s.*as-recorded"):
+    with pytest.raises(PhasefusionError, match=r"run\.toml.*over 2\.95 s.*need 20 over 4 s.*as-recorded"):
         filter_inputs(run, preprocess(run))
 
 
