@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
+from phasefusion.accel_restore import Restoration
 from phasefusion.gnss.preprocess import Preprocessed, preprocess
 from phasefusion.model import StateModel
 from phasefusion.run import Run
@@ -26,6 +27,7 @@ class FilterRun:
     result: FilterResult
     preprocessed: Preprocessed
     smoothed: bool
+    restoration: Restoration | None = None
 
 
 def filter_run(run: Run, model: StateModel | None = None, smooth_rts: bool = False, differences: str = "single",
@@ -50,7 +52,7 @@ def filter_run(run: Run, model: StateModel | None = None, smooth_rts: bool = Fal
     if smooth_rts:  # a smoother's estimate at a sample before the first fix already knows that fix
         status[status == "init"] = "fixed"
     table = solution_table(pre.t0_s + result.t_rel_s, x, P, status)
-    return FilterRun(table, result, pre, smooth_rts)
+    return FilterRun(table, result, pre, smooth_rts, inputs.restoration)
 
 
 def summary_lines(fr: FilterRun) -> list[str]:
@@ -68,4 +70,12 @@ def summary_lines(fr: FilterRun) -> list[str]:
         f"{np.percentile(u95, 95):.3f} km/h (the paper: ±0.2 km/h)",
         f"position  median σ east {1e3 * np.median(table.sd_e_m):.1f} mm, north {1e3 * np.median(table.sd_n_m):.1f} mm, "
         f"up {1e3 * np.median(table.sd_u_m):.1f} mm",
-    ]
+    ] + ([] if fr.restoration is None else [restoration_line(fr.restoration)])
+
+
+def restoration_line(r: Restoration) -> str:
+    """The restored accelerometer in one line: its fitted offset and the fit's position residual
+    (a wrong coupling corner in the run file raises the residual many times: 5 % gave 16×)."""
+    return (f"accel     low frequencies restored: offset x {r.offset_mps2[0]:+.4f} y {r.offset_mps2[1]:+.4f} m/s², "
+            f"fit residual {1e3 * r.residual_rms_m:.1f} mm, road grade up to {100 * r.grade_max:.1f} %, "
+            f"{r.dropouts} dropout(s)")

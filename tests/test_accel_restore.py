@@ -211,3 +211,13 @@ def test_a_short_drive_takes_half_its_distance_as_the_grade_window(tmp_path_fact
     grade, true, _ = _epoch_grades(result, folder)
     assert np.max(np.abs(true)) > 10 * ATOL_GRADE
     assert np.sqrt(np.mean((grade - true) ** 2)) < ATOL_GRADE
+
+
+def test_the_filter_summary_reports_the_restoration(city):
+    from kalman_baseline.solve import filter_run, summary_lines
+
+    run, pre, meta, _ = city
+    fr = filter_run(run, pre=pre)
+    line = [s for s in summary_lines(fr) if s.startswith("accel")]
+    assert len(line) == 1 and f"{fr.restoration.offset_mps2[0]:+.4f}" in line[0]
+    np.testing.assert_allclose(fr.restoration.offset_mps2, meta["accelerometer"]["bias_mps2"], atol=ATOL_OFFSET_MPS2)
