@@ -63,7 +63,7 @@ class Restoration:
 
 
 def restore_dc(t_s: np.ndarray, y_mps2: np.ndarray, corner_hz: float) -> np.ndarray:
-    """Invert a first-order high-pass of corner ``corner_hz``: eq. (R1) with f(0) = 0.
+    """Invert a first-order high-pass of corner ``corner_hz``: eq. (R1) with f(0) - y(0) = 0.
 
     The trapezoid rule is the inverse of the bilinear-transform coupling (to (π f_c / f_s)²/3, 1e-7
     at 0.2 Hz and 1 kHz). Args: t_s (n,), y_mps2 (n,) or (n, k). Returns the same shape.
@@ -216,12 +216,14 @@ def fit_offsets(t_s, force_xy_mps2, theta_rad, gnss_t_s, gnss_en_m, extra_xy=(),
     y = (gnss_en_m - measured).T.ravel()  # east rows, then north rows
     ones, zeros = np.ones_like(gnss_t_s), np.zeros_like(gnss_t_s)
     columns = [np.r_[ones, zeros], np.r_[gnss_t_s, zeros], np.r_[zeros, ones], np.r_[zeros, gnss_t_s]]
-    shapes = [np.ones_like(t_s), t_s] + [None] * len(extra_xy) + [(t_s >= t).astype(float) for t in step_times_s]
+    # every error shape as (n, 2), one coefficient per sensor axis
+    shapes = ([np.ones((t_s.size, 2)), np.column_stack([t_s, t_s])] + list(extra_xy)
+              + [np.repeat((t_s >= t).astype(float)[:, None], 2, axis=1) for t in step_times_s])
     correction_basis = []
-    for k, shape in enumerate(shapes):
+    for shape in shapes:
         for axis in range(2):  # sensor axis x, then y
             unit = np.zeros((t_s.size, 2))
-            unit[:, axis] = extra_xy[k - 2][:, axis] if shape is None else shape
+            unit[:, axis] = shape[:, axis]
             ue, un = rotate_accelerometer(unit[:, 0], unit[:, 1], theta_rad)
             integrated = _double_integral(np.column_stack([ue, un]), t_s)
             columns.append(-np.r_[np.interp(gnss_t_s, t_s, integrated[:, 0]), np.interp(gnss_t_s, t_s, integrated[:, 1])])
@@ -266,14 +268,12 @@ def restore(t_s, ax_mps2, ay_mps2, theta_rad, corner_hz: float, mounting_yaw_rad
     grade = road_grade(gnss_t_s, gnss_enu_m, t_s)
     y = np.column_stack([ax_mps2, ay_mps2])
     since_s = t_s - t_s[0]  # the integral of eq. (R1) starts at the first sample
-    integral = integrate.cumulative_trapezoid(y, since_s, axis=0, initial=0.0)
-    force = y + 2.0 * np.pi * corner_hz * integral - grade_force_mps2(grade, mounting_yaw_rad)  # eq. (R1)
+    force = restore_dc(since_s, y, corner_hz) - grade_force_mps2(grade, mounting_yaw_rad)
     dt = float(np.median(np.diff(t_s)))
     dropouts = since_s[1:][np.diff(t_s) > 1.5 * dt]  # the first sample after each gap in the samples
     coefficients, correction, rms = fit_offsets(since_s, force, theta_rad, gnss_t_s[inside] - t_s[0],
                                                 gnss_enu_m[inside, :2], step_times_s=dropouts)
     force -= correction
-    # restored with ω where the sensor has ω + δ leaves -δ ∫y in the force: the fitted k is -δ
     c0, c1 = coefficients[0], coefficients[1]
     offset = c1 / (2.0 * np.pi * corner_hz)  # c1 = ω_c b, c0 = y(0) - f(0)
     return Restoration(force[:, 0], force[:, 1], offset, y[0] - c0, float(np.max(np.abs(grade))), rms,

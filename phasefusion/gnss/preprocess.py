@@ -342,10 +342,9 @@ def preprocess(run: Run, options: PreprocessOptions | None = None, progress=None
     iono_fit = None
     if options.ionosphere == "geometry-free":
         ray_rov = sd.sat_rov_enu_m - approx_enu[sd.epoch]  # both rays in the frame's axes
-        design = ionosphere_design(sd.elevation_rad, sd.elevation_ref_rad, np.arctan2(ray_rov[:, 0], ray_rov[:, 1]),
-                                   np.arctan2(sd.sat_ref_enu_m[:, 0], sd.sat_ref_enu_m[:, 1]),
-                                   approx_enu[sd.epoch, :2], times[sd.epoch])
         az_ref = np.arctan2(sd.sat_ref_enu_m[:, 0], sd.sat_ref_enu_m[:, 1])
+        design = ionosphere_design(sd.elevation_rad, sd.elevation_ref_rad, np.arctan2(ray_rov[:, 0], ray_rov[:, 1]),
+                                   az_ref, approx_enu[sd.epoch, :2], times[sd.epoch])
         prior = code_prior(np.where(masked[:, None], sd.code_ref_m, np.nan), sd.tgd_m, sd.elevation_ref_rad, az_ref,
                            times[sd.epoch], undifferenced_variance_m2(model, sd.elevation_ref_rad, "code"), sd.prn)
         iono_fit, iono = fit_ionosphere(corrected, fixed & masked, datum, var_phase, design, prior)
