@@ -4,7 +4,8 @@ Between two GNSS epochs every step is a propagation over Δt and a linear accele
 kernel exploits the model's structure instead of multiplying 12 × 12 matrices:
 
 - Φ couples only (r, v, a) of one axis, decays a_lf and keeps τ (eq. 11, 12, 16), so Φ P Φᵀ is a
-  few row and column operations; Q is the closed form of ``StateModel.discretize``;
+  few row and column operations; Q is the closed form of ``StateModel.discretize``, with a_lf's σ
+  and B of the interval of GNSS epochs (``inputs.interval_lf_parameters``), constant over a piece;
 - H of the accelerometer (eq. 15) picks a_e - a_lf_e and a_n - a_lf_n, so H P is two differences
   of rows and the Joseph form P - K(HP) - (HP)ᵀKᵀ + K S Kᵀ costs O(12²).
 
@@ -32,7 +33,7 @@ from phasefusion.model import StateModel
 
 from .filter import (STATUS_COAST, STATUS_FIXED, STATUS_INIT, FilterResult, _update, gnss_linearization,
                      initial_state)
-from .inputs import FilterInputs
+from .inputs import FilterInputs, interval_lf_parameters, interval_of
 
 CHUNK_SAMPLES = 4096  # longest piece between two checkpoints: the RTS pass's buffers stay at 10 MB
 
@@ -205,7 +206,8 @@ class Checkpoints:
     prior); x[c], P[c] is the state after the last piece.
 
     Attributes:
-        x: (c + 1, 12); P: (c + 1, 12, 12); t_rel_s: (c + 1,); start, stop, gnss: (c,) int64.
+        x: (c + 1, 12); P: (c + 1, 12, 12); t_rel_s: (c + 1,); start, stop, gnss: (c,) int64;
+        lf_sigma, lf_rate: (c,) a_lf's σ and B over each piece (``inputs.interval_lf_parameters``).
     """
 
     x: np.ndarray
@@ -214,6 +216,8 @@ class Checkpoints:
     start: np.ndarray
     stop: np.ndarray
     gnss: np.ndarray
+    lf_sigma: np.ndarray
+    lf_rate: np.ndarray
 
 
 def _pieces(boundaries: np.ndarray, n: int, chunk: int):
@@ -279,13 +283,16 @@ def _forward(model: StateModel, inputs: FilterInputs, differences: str, covarian
     x, P = initial_state(model, inputs, t_prev)
     out_x = np.empty((n, 12))
     out_P = np.empty((n, 12, 12)) if covariance == "full" else np.empty((n, 13))
-    params = filter_parameters(model)
+    alpha, _, _, q_tau, r_var = filter_parameters(model)
     weights = (model.phase_sigma_m**2, model.phase_sigma_elev_m**2)
     no_x, no_P = np.empty((0, 12)), np.empty((0, 12, 12))
     # an accelerometer sample at the very time of a GNSS epoch comes before it (as the sort does)
     boundaries = np.searchsorted(t_acc, gnss_t, side="right")
     keep = chunk is not None
     start, stop, gnss = _pieces(boundaries, n, chunk if keep else n)
+    # a_lf's σ and B per piece: a piece never crosses an epoch, so it lies in one interval of them
+    piece_interval = np.where(gnss >= 0, gnss, interval_of(inputs, t_acc[start]))
+    piece_sigma, piece_rate = (v[piece_interval] for v in interval_lf_parameters(model, inputs))
     c = start.size + 1 if keep else 0
     ck_x, ck_P, ck_t = np.empty((c, 12)), np.empty((c, 12, 12)), np.empty(c)
     nis, nis_dof = [], []
@@ -293,11 +300,12 @@ def _forward(model: StateModel, inputs: FilterInputs, differences: str, covarian
         if keep:
             ck_x[p], ck_P[p], ck_t[p] = x, P, t_prev
         a, b, j = start[p], stop[p], gnss[p]
-        t_prev = _accel_segment(x, P, t_prev, t_acc[a:b], z_acc[a:b], *params, out_x, out_P, a, no_x, no_P)
+        params = (alpha, piece_rate[p], piece_sigma[p], q_tau)
+        t_prev = _accel_segment(x, P, t_prev, t_acc[a:b], z_acc[a:b], *params, r_var, out_x, out_P, a, no_x, no_P)
         if j < 0:
             continue
         epoch = inputs.gnss[j]
-        _propagate(x, P, max(gnss_t[j] - t_prev, 0.0), *params[:4])  # x⁻, P⁻ at the epoch, eq. (18)
+        _propagate(x, P, max(gnss_t[j] - t_prev, 0.0), *params)  # x⁻, P⁻ at the epoch, eq. (18)
         if differences == "single":
             nis.append(_sd_update(x, P, epoch.sat_ref_enu_m, epoch.sat_rov_enu_m, epoch.z_m, *weights))
             nis_dof.append(epoch.z_m.size)
@@ -311,7 +319,7 @@ def _forward(model: StateModel, inputs: FilterInputs, differences: str, covarian
     checkpoints = None
     if keep:
         ck_x[-1], ck_P[-1], ck_t[-1] = x, P, t_prev
-        checkpoints = Checkpoints(ck_x, ck_P, ck_t, start, stop, gnss)
+        checkpoints = Checkpoints(ck_x, ck_P, ck_t, start, stop, gnss, piece_sigma, piece_rate)
     status = np.full(n, STATUS_FIXED, dtype=object)
     last = np.searchsorted(gnss_t, t_acc, side="right") - 1  # the last GNSS epoch at or before each sample
     status[last < 0] = STATUS_INIT

@@ -130,10 +130,11 @@ def _rts_step(x, P, dt_next, B, x_pred_next, P_pred_next, xs, Ps, A, L, G, D, DG
 
 
 @njit(cache=True)
-def _backward(ck_x, ck_P, ck_t, start, stop, gnss, gnss_t, t_acc, z_acc, alpha, B, sigma_lf, q_tau, r_var,
-              forward_x, out_x, out_P, bx, bP, bx_pred, bP_pred):
+def _backward(ck_x, ck_P, ck_t, start, stop, gnss, piece_sigma, piece_rate, gnss_t, t_acc, z_acc, alpha, q_tau,
+              r_var, forward_x, out_x, out_P, bx, bP, bx_pred, bP_pred):
     """The backward pass over all pieces (the module's steps 1-3); returns max |re-run x - forward x|.
 
+    piece_sigma, piece_rate: (c,) a_lf's σ and B of each piece, as the forward pass used them.
     bx, bP, bx_pred, bP_pred: buffers of one piece, (m + 1, 12) and (m + 1, 12, 12) for the
     longest piece's m samples plus its GNSS epoch.
     """
@@ -141,12 +142,13 @@ def _backward(ck_x, ck_P, ck_t, start, stop, gnss, gnss_t, t_acc, z_acc, alpha, 
     x, P = np.empty(12), np.empty((12, 12))
     xs, Ps = np.empty(12), np.empty((12, 12))  # smoothed at the step after the current one
     x_pred_next, P_pred_next = np.empty(12), np.empty((12, 12))
-    dt_next = 0.0
+    dt_next, B_next = 0.0, 0.0
     have_next = False
     dt = np.empty(bx.shape[0])
     A, L, G, D, DG = np.empty((12, 12)), np.zeros((12, 12)), np.empty((12, 12)), np.empty((12, 12)), np.empty((12, 12))
     for p in range(start.shape[0] - 1, -1, -1):
         a, b, j = start[p], stop[p], gnss[p]
+        sigma_lf, B = piece_sigma[p], piece_rate[p]
         m = b - a
         x[:] = ck_x[p]
         P[:, :] = ck_P[p]
@@ -167,7 +169,7 @@ def _backward(ck_x, ck_P, ck_t, start, stop, gnss, gnss_t, t_acc, z_acc, alpha, 
             steps = m + 1
         for s in range(steps - 1, -1, -1):
             if have_next:
-                _rts_step(bx[s], bP[s], dt_next, B, x_pred_next, P_pred_next, xs, Ps, A, L, G, D, DG)
+                _rts_step(bx[s], bP[s], dt_next, B_next, x_pred_next, P_pred_next, xs, Ps, A, L, G, D, DG)
             else:  # the last step: smoothed = filtered
                 xs[:] = bx[s]
                 Ps[:, :] = bP[s]
@@ -177,7 +179,7 @@ def _backward(ck_x, ck_P, ck_t, start, stop, gnss, gnss_t, t_acc, z_acc, alpha, 
                 _store_covariance(out_P, a + s, Ps)
             x_pred_next[:] = bx_pred[s]
             P_pred_next[:, :] = bP_pred[s]
-            dt_next = dt[s]
+            dt_next, B_next = dt[s], B  # Φ of the step into s, in its own piece
     return mismatch
 
 
@@ -203,8 +205,10 @@ def rts_backward(model: StateModel, inputs: FilterInputs, forward: FilterResult,
     out_x = np.empty((n, 12))
     out_P = np.empty((n, 12, 12)) if covariance == "full" else np.empty((n, 13))
     ck = checkpoints
-    mismatch = _backward(ck.x, ck.P, ck.t_rel_s, ck.start, ck.stop, ck.gnss, forward.gnss_t_rel_s, t_acc, z_acc,
-                         *filter_parameters(model), np.ascontiguousarray(forward.x), out_x, out_P, *buffers)
+    alpha, _, _, q_tau, r_var = filter_parameters(model)
+    mismatch = _backward(ck.x, ck.P, ck.t_rel_s, ck.start, ck.stop, ck.gnss, ck.lf_sigma, ck.lf_rate,
+                         forward.gnss_t_rel_s, t_acc, z_acc, alpha, q_tau, r_var, np.ascontiguousarray(forward.x),
+                         out_x, out_P, *buffers)
     if mismatch != 0.0:  # a bug (the kernels are deterministic), not bad input
         raise RuntimeError(f"the RTS pass's re-run left the forward pass by {mismatch:g}: not bit for bit")
     return out_x, out_P

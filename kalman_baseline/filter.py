@@ -3,7 +3,9 @@
 Events in time order: every accelerometer sample (eq. 1, 15) and every GNSS epoch with fixed
 phase differences (eq. 4; single differences with τ in the state, the paper's choice, or double
 differences). Between events the state is propagated with the exact Φ(Δt), Q(Δt) of the shared
-model (eq. 9-16, 18); each measurement updates it in Joseph form (eq. 17),
+model (eq. 9-16, 18), a_lf's σ that of the interval of GNSS epochs the step lies in
+(``inputs.interval_lf_parameters``: larger where the road's grade is bridged across an outage); each
+measurement updates it in Joseph form (eq. 17),
 
     x⁻ = Φ x,  P⁻ = Φ P Φᵀ + Q;   K = P⁻Hᵀ(H P⁻ Hᵀ + R)⁻¹;   x = x⁻ + K(z - h(x⁻));
     P = (I - K H) P⁻ (I - K H)ᵀ + K R Kᵀ,
@@ -23,7 +25,7 @@ import numpy as np
 from phasefusion.measurements import ACCEL_H, double_difference, single_difference
 from phasefusion.model import ACC, ACC_LF, CLOCK, N_STATES, POS, VEL, StateModel
 
-from .inputs import FilterInputs
+from .inputs import FilterInputs, interval_models, interval_of
 
 STATUS_INIT, STATUS_FIXED, STATUS_COAST = "init", "fixed", "coast"
 MAX_SPEED_MPS = 70.0  # bound of the vehicle's speed, for the prior before the first GNSS epoch
@@ -109,6 +111,8 @@ def forward_filter(model: StateModel, inputs: FilterInputs, differences: str = "
         keep_steps: keep every step's prediction and linearisation (for RTS and checks).
     """
     events = _events(inputs)
+    models = interval_models(model, inputs)  # a_lf's σ per interval of the GNSS epochs
+    interval = interval_of(inputs, [t for t, _, _ in events])
     gnss_only = inputs.accel_t_rel_s is None
     t_prev = events[0][0]
     x, P = initial_state(model, inputs, t_prev)
@@ -116,8 +120,8 @@ def forward_filter(model: StateModel, inputs: FilterInputs, differences: str = "
     out_t, out_x, out_P, out_status, steps = [], [], [], [], []
     nis, nis_dof, gnss_t = [], [], []
     last_fix = None
-    for t, kind, index in events:
-        Phi, Q = model.discretize(max(t - t_prev, 0.0))
+    for (t, kind, index), j in zip(events, interval):
+        Phi, Q = models[j].discretize(max(t - t_prev, 0.0))
         x_pred = Phi @ x  # eq. (9), (11)
         P_pred = Phi @ P @ Phi.T + Q  # eq. (18)
         if kind == 0:

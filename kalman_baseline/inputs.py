@@ -26,6 +26,7 @@ from phasefusion.accel_restore import Restoration, RestorationError, restore, sm
 from phasefusion.errors import PhasefusionError
 from phasefusion.gnss.preprocess import Preprocessed, run_options
 from phasefusion.measurements import rotate_accelerometer
+from phasefusion.model import StateModel
 from phasefusion.run import Run
 
 MIN_SPEED_MPS = 1.0
@@ -59,6 +60,9 @@ class FilterInputs:
         gnss: fixed GNSS epochs in time order; gnss_interval_s: their nominal interval.
         accel_xy_mps2: (n, 2) the samples in the sensor's axes as the filter takes them (restored
             or as recorded), before the rotation; restoration: what restoring found, or None.
+        bridge_lf_sigma_mps2, bridge_lf_rate_per_s: (g + 1,) per interval of the GNSS epochs
+            (``interval_of``), the Gauss-Markov error (σ, B) of the restored force where the road's
+            grade is bridged over it (``accel_restore.Bridge``), else 0; None: no bridges.
     """
 
     t0_s: float
@@ -69,6 +73,57 @@ class FilterInputs:
     gnss_interval_s: float
     accel_xy_mps2: np.ndarray | None = None
     restoration: Restoration | None = None
+    bridge_lf_sigma_mps2: np.ndarray | None = None
+    bridge_lf_rate_per_s: np.ndarray | None = None
+
+
+def interval_of(inputs: FilterInputs, t_rel_s) -> np.ndarray:
+    """The interval of the GNSS epochs a propagation ending at t_rel_s crosses: j for t in
+    (t_{j-1}, t_j], 0 up to the first epoch, g (the number of epochs) after the last."""
+    return np.searchsorted([g.t_rel_s for g in inputs.gnss], t_rel_s, side="left")
+
+
+def interval_lf_parameters(model: StateModel, inputs: FilterInputs) -> tuple[np.ndarray, np.ndarray]:
+    """(σ, B) of the low-frequency acceleration over each interval of the GNSS epochs, (g + 1,) each.
+
+    The model's σ_lf and B where the road's grade is measured. Over a bridged interval the restored
+    force is off by the bridge's error as well, a Gauss-Markov process of its own (rate B_b, σ_b:
+    ``accel_restore.Bridge``, sized on the run's own road): a_lf then takes B_b and
+    σ² = σ_lf² + σ_b² (eq. 16), relaxing from its variance entering the gap (B_b is the faster by
+    far: a bridge's error swings within a fifth of its length). Φ and Q stay constant within each
+    interval, as every estimator's compiled structure needs.
+    """
+    g = len(inputs.gnss)
+    sigma = np.full(g + 1, model.lf_sigma_mps2)
+    rate = np.full(g + 1, model.lf_rate_per_s)
+    if inputs.bridge_lf_sigma_mps2 is None:
+        return sigma, rate
+    bridged = inputs.bridge_lf_sigma_mps2 > 0
+    sigma[bridged] = np.hypot(model.lf_sigma_mps2, inputs.bridge_lf_sigma_mps2[bridged])
+    rate[bridged] = inputs.bridge_lf_rate_per_s[bridged]
+    return sigma, rate
+
+
+def interval_models(model: StateModel, inputs: FilterInputs) -> list:
+    """(g + 1,) the model of each interval of the GNSS epochs (``interval_lf_parameters``); shared
+    objects, so ``StateModel.discretize``'s cache holds one entry per distinct (σ, B)."""
+    distinct = {}
+    sigma, rate = interval_lf_parameters(model, inputs)
+    return [distinct.setdefault((s, b), model if (s, b) == (model.lf_sigma_mps2, model.lf_rate_per_s)
+                                else model.replace(lf_sigma_mps2=float(s), lf_rate_per_s=float(b)))
+            for s, b in zip(sigma, rate)]
+
+
+def bridges_by_interval(gnss_t_rel_s: np.ndarray, bridges) -> tuple[np.ndarray, np.ndarray]:
+    """a_lf's (σ_b, B_b) (g + 1,) each: of the bridge with the largest σ_b each interval of the GNSS
+    epochs overlaps (0, 0 for none)."""
+    sigma, rate = np.zeros(gnss_t_rel_s.size + 1), np.zeros(gnss_t_rel_s.size + 1)
+    for bridge in bridges:
+        lo = np.searchsorted(gnss_t_rel_s, bridge.t_begin_s, side="right")
+        hi = np.searchsorted(gnss_t_rel_s, bridge.t_end_s, side="left")
+        larger = np.flatnonzero(sigma[lo:hi + 1] < bridge.lf_sigma_mps2) + lo
+        sigma[larger], rate[larger] = bridge.lf_sigma_mps2, bridge.lf_rate_per_s
+    return sigma, rate
 
 
 def course_theta_rad(epoch_t_rel_s, velocity_enu_mps, t_rel_s, mounting_yaw_rad, min_speed_mps=MIN_SPEED_MPS):
@@ -135,5 +190,8 @@ def filter_inputs(run: Run, pre: Preprocessed, min_speed_mps: float = MIN_SPEED_
                                                  f"\"as-recorded\"") from None
             accel_xy = np.column_stack([restored.ax_mps2, restored.ay_mps2])
         accel_enu = np.column_stack(rotate_accelerometer(accel_xy[:, 0], accel_xy[:, 1], theta))
+    bridge_sigma = bridge_rate = None
+    if restored is not None:
+        bridge_sigma, bridge_rate = bridges_by_interval(np.array([e.t_rel_s for e in gnss]), restored.bridges)
     return FilterInputs(pre.t0_s, accel_t, accel_enu, theta, tuple(gnss), float(pre.facts["interval_s"]),
-                        accel_xy, restored)
+                        accel_xy, restored, bridge_sigma, bridge_rate)

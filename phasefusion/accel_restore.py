@@ -15,6 +15,11 @@ full; the grade du/ds comes from the GNSS heights against the distance travelled
 and its force is removed (``grade_force_mps2``). What remains for a_lf is the residual of these
 fits: millimetres per second squared instead of the whole sub-0.2 Hz acceleration, which makes the
 velocity several times more precise and its σ honest (see ``bench/noise_seeds.py``).
+
+Across a GNSS outage the grade is a bridge, not a measurement. ``grade_bridges`` measures how wrong
+such a bridge is on the run's own known road (``bridge_errors``) and turns that into a Gauss-Markov
+error a_lf takes over the outage (``Bridge.lf_sigma_mps2``, ``lf_rate_per_s``; the estimators read
+it through ``kalman_baseline.inputs.interval_lf_parameters``).
 """
 
 from __future__ import annotations
@@ -22,6 +27,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.linalg
 from scipy import integrate, interpolate, signal
 
 from .measurements import rotate_accelerometer
@@ -38,6 +44,31 @@ STOPPED_SPEED_MPS = 0.2  # below this the distance travelled stops growing (velo
 SPEED_SMOOTHING_S = 1.0
 MIN_FIT_EPOCHS = 20  # the offsets have 8 unknowns with the start position and velocity
 MIN_FIT_SPAN_S = 4.0  # and need time: over 1 s the offset's σ is 0.27 m/s², over 5 s 1e-3 (5 mm positions)
+# Outages: the grade inside one is a bridge, whose error is measured on the run's own road
+MAX_BRIDGE_TRIALS = 400  # windows tried per stretch (evenly spread)
+UNKNOWN_GRADE_SIGMA = 0.03  # nothing of the road known: main roads are built to ≤ 6 %, taken as 2σ
+
+
+@dataclass(frozen=True)
+class Bridge:
+    """A span of time over which the road's grade is bridged, not measured.
+
+    An outage of the GNSS (a cubic Hermite across it), or the samples before the first or after the
+    last epoch (the grade held). Attributes: t_begin_s, t_end_s (the epochs, or samples, at its
+    ends); length_m: the road travelled over it; sigma_mps2: the RMS error of the grade's gravity
+    the restoration removed over it; velocity_sigma_mps: the RMS velocity error that force makes
+    over it, g·δu/v (``bridge_errors`` on the run's own road, v the bridge's mean speed);
+    lf_rate_per_s, lf_sigma_mps2: the Gauss-Markov process (eq. 16) a_lf gains over it, which makes
+    a velocity error as large as the bridge's (``_bridge_noise``).
+    """
+
+    t_begin_s: float
+    t_end_s: float
+    length_m: float
+    sigma_mps2: float
+    velocity_sigma_mps: float
+    lf_rate_per_s: float
+    lf_sigma_mps2: float
 
 
 @dataclass(frozen=True)
@@ -51,6 +82,7 @@ class Restoration:
         grade_max: largest |du/ds| of the road.
         residual_rms_m: RMS of the fit's horizontal position residual (what a_lf is left to carry).
         dropouts: gaps in the accelerometer's samples, each given its own constant.
+        bridges: where the grade is bridged, not measured (``Bridge``), with its force's error.
     """
 
     ax_mps2: np.ndarray
@@ -60,6 +92,7 @@ class Restoration:
     grade_max: float
     residual_rms_m: float
     dropouts: int
+    bridges: tuple = ()
 
 
 def restore_dc(t_s: np.ndarray, y_mps2: np.ndarray, corner_hz: float) -> np.ndarray:
@@ -113,18 +146,16 @@ def regular_stretches(x: np.ndarray, max_step: float) -> list:
     return list(zip(np.r_[0, breaks], np.r_[breaks, x.size]))
 
 
-def _grade_of_distance(s_m: np.ndarray, u_m: np.ndarray, gaps_s_m=(), window_m: float = GRADE_WINDOW_M):
-    """du/ds as a function of s, from heights u at increasing distances s (unique).
+def _grade_stretches(s_m: np.ndarray, u_m: np.ndarray, gaps_s_m=(), window_m: float = GRADE_WINDOW_M):
+    """The known road: per stretch between two outages, its 0.5 m grid, smoothed heights and du/ds.
 
-    Each stretch of road between two outages (``gaps_s_m``: the distance where each outage
-    begins) is resampled onto a 0.5 m grid and differentiated by a cubic Savitzky-Golay filter
-    over ``window_m``; across an outage the road is a cubic Hermite between the heights and slopes at its
-    two ends, so its grade is smooth through the gap instead of jumping to the chord's. A stretch
-    of a single epoch has no slope of its own: the bridge passes over it.
+    Each stretch (``gaps_s_m``: the distance where each outage begins) is resampled onto the grid
+    and differentiated by a cubic Savitzky-Golay filter over ``window_m``; one shorter than the
+    window takes a straight line through its heights; one of a single epoch has no slope of its own
+    and is left out. Returns a list of (grid, u_smooth, slope), in order along the road.
     """
-    knots_s, knots_slope = [], []
+    stretches = []
     window = int(round(window_m / GRADE_SPACING_M)) | 1
-    ends = []  # (s, smoothed u, slope) at the first and last point of each stretch
     cuts = np.unique(np.searchsorted(s_m, np.asarray(gaps_s_m, float), side="right"))
     cuts = cuts[(cuts > 0) & (cuts < s_m.size)]
     for start, stop in zip(np.r_[0, cuts], np.r_[cuts, s_m.size]):
@@ -135,23 +166,192 @@ def _grade_of_distance(s_m: np.ndarray, u_m: np.ndarray, gaps_s_m=(), window_m: 
         if grid.size >= window:
             u_smooth = signal.savgol_filter(u_grid, window, 3, delta=GRADE_SPACING_M)
             slope = signal.savgol_filter(u_grid, window, 3, deriv=1, delta=GRADE_SPACING_M)
-        else:  # shorter than the window: one straight line through its heights
+        else:
             line = np.polyfit(s_m[start:stop] - s_m[start], u_m[start:stop], 1)
             u_smooth, slope = np.polyval(line, grid - grid[0]), np.full(grid.size, line[0])
-        knots_s.append(grid)
-        knots_slope.append(slope)
-        ends.append(((grid[0], u_smooth[0], slope[0]), (grid[-1], u_smooth[-1], slope[-1])))
-    if not ends:
+        stretches.append((grid, u_smooth, slope))
+    return stretches
+
+
+def _hermite_slope(u0, m0, u1, m1, length, t):
+    """d/ds of the cubic Hermite from (u0, m0) to (u1, m1) over ``length``, at fractions t of it."""
+    return ((6 * t**2 - 6 * t) * (u0 - u1) / length + (3 * t**2 - 4 * t + 1) * m0 + (3 * t**2 - 2 * t) * m1)
+
+
+def _grade_of_distance(s_m: np.ndarray, u_m: np.ndarray, gaps_s_m=(), window_m: float = GRADE_WINDOW_M):
+    """du/ds as a function of s, from heights u at increasing distances s (unique).
+
+    The known stretches are ``_grade_stretches``; across an outage the road is a cubic Hermite
+    between the heights and slopes at its two ends, so its grade is smooth through the gap instead of
+    jumping to the chord's. Before the first and after the last epoch the grade is held.
+    """
+    stretches = _grade_stretches(s_m, u_m, gaps_s_m, window_m)
+    if not stretches:
         return lambda s: np.zeros(np.shape(s))
-    for (_, before), (after, _) in zip(ends[:-1], ends[1:]):
-        hermite = interpolate.CubicHermiteSpline([before[0], after[0]], [before[1], after[1]],
-                                                 [before[2], after[2]])
-        inside = np.arange(before[0] + GRADE_SPACING_M, after[0], GRADE_SPACING_M)
+    knots_s, knots_slope = [g for g, _, _ in stretches], [m for _, _, m in stretches]
+    for (g0, u0, m0), (g1, u1, m1) in zip(stretches[:-1], stretches[1:]):
+        inside = np.arange(g0[-1] + GRADE_SPACING_M, g1[0], GRADE_SPACING_M)
+        length = g1[0] - g0[-1]
         knots_s.append(inside)
-        knots_slope.append(hermite(inside, 1))
+        knots_slope.append(_hermite_slope(u0[-1], m0[-1], u1[0], m1[0], length, (inside - g0[-1]) / length))
     s_all, slope_all = np.concatenate(knots_s), np.concatenate(knots_slope)
     order = np.argsort(s_all, kind="stable")
     return lambda s: np.interp(s, s_all[order], slope_all[order])
+
+
+def _bridge_trials(stretches, w: int, kind: str):
+    """Errors (grade, height in m) of every trial bridge of w grid steps on the known road, each
+    (trials, w - 1) at the inner grid points; None where no stretch holds such a window."""
+    grade_errors, height_errors = [], []
+    for grid, u, m in stretches:
+        if grid.size <= w:
+            continue
+        starts = np.unique(np.linspace(0, grid.size - 1 - w, min(grid.size - w, MAX_BRIDGE_TRIALS)).astype(int))
+        k = np.arange(1, w)[None, :]
+        i = starts[:, None]
+        if kind == "hermite":
+            t = k / w
+            grade = _hermite_slope(u[i], m[i], u[i + w], m[i + w], w * GRADE_SPACING_M, t)
+            height = ((2 * t**3 - 3 * t**2 + 1) * u[i] + (t**3 - 2 * t**2 + t) * w * GRADE_SPACING_M * m[i]
+                      + (-2 * t**3 + 3 * t**2) * u[i + w] + (t**3 - t**2) * w * GRADE_SPACING_M * m[i + w])
+        else:
+            grade = m[i] + 0.0 * k
+            height = u[i] + m[i] * k * GRADE_SPACING_M
+        grade_errors.append(grade - m[i + k])
+        height_errors.append(height - u[i + k])
+    if not grade_errors:
+        return None
+    return np.concatenate(grade_errors), np.concatenate(height_errors)
+
+
+def _correlation_steps(error: np.ndarray) -> int:
+    """Grid steps at which the trials' mean autocorrelation first falls below 1/e (their width if never)."""
+    n = error.shape[1]
+    variance = np.mean(error**2)
+    if variance == 0.0:
+        return n + 1
+    spectrum = np.fft.rfft(error, n=2 * n, axis=1)  # lag products of every trial at once
+    products = np.fft.irfft(np.abs(spectrum) ** 2, axis=1).sum(axis=0)[:n]
+    rho = products / (error.shape[0] * (n - np.arange(n))) / variance
+    below = np.flatnonzero(rho < np.exp(-1.0))
+    return int(below[0]) if below.size else n + 1
+
+
+def bridge_errors(stretches, length_m: float, kind: str = "hermite") -> tuple[float, float, float]:
+    """What a bridge over ``length_m`` of unknown road gets wrong, tried on the known road.
+
+    Cross-validation: every window of that length inside a known stretch is bridged as an outage
+    would be (``"hermite"``: the cubic between its ends' heights and slopes; ``"hold"``: the grade at
+    its start held, as past the last epoch), and the bridge's grade and height inside it are compared
+    with the stretch's own. The height error matters most: the force the grade's error puts on the
+    restored accelerometer, g·δ(du/ds), integrates over the road to a velocity error g·δu/v.
+    Where no stretch holds such a window, a bridge knows no more than the road's spread of grade:
+    √2 times its standard deviation about the mean (UNKNOWN_GRADE_SIGMA with no road known at all),
+    and half the length times that in height, correlated over the whole length.
+
+    Returns:
+        (RMS grade error, RMS height error in m, the distance in m over which the grade error's
+        autocorrelation falls to 1/e: a Hermite bridge's error swings, so a fifth of the length).
+    """
+    w = int(round(length_m / GRADE_SPACING_M))
+    if w < 2:
+        return 0.0, 0.0, 0.0  # under a metre of road (a stop): nothing to bridge
+    trials = _bridge_trials(stretches, w, kind)
+    if trials is None:
+        known = np.concatenate([m for _, _, m in stretches]) if stretches else np.empty(0)
+        spread = UNKNOWN_GRADE_SIGMA if known.size < 2 else float(np.sqrt(2.0) * np.std(known))
+        return spread, 0.5 * length_m * spread, float(length_m)
+    grade, height = trials
+    return (float(np.sqrt(np.mean(grade**2))), float(np.sqrt(np.mean(height**2))),
+            float(min(_correlation_steps(grade), w) * GRADE_SPACING_M))
+
+
+def pinned_velocity_error(rate_per_s: float, dt_s: float, n: int):
+    """A Gauss-Markov force error (rate B, unit σ, from nothing at t = 0) integrated to a velocity error
+    ε and a position error r, seen by a smoother that knows r and ε at T = n·dt (GNSS before and
+    after an outage): at t_k = k·dt, k = 1 … n - 1, ε's conditional mean gain on (r(T), ε(T)),
+    (n - 1, 2), and its conditional variance (n - 1,).
+
+    States (r, ε, x), ṙ = ε, ε̇ = x, ẋ = -Bx + w with w of density 2B, stepped exactly (Van Loan);
+    Cov(z(T), z(t_k)) = Φ^(n-k) P(t_k).
+    """
+    F = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.0, 0.0, -rate_per_s]])
+    M = np.zeros((6, 6))
+    M[:3, :3], M[:3, 3:], M[3:, 3:] = -F * dt_s, np.diag([0.0, 0.0, 2.0 * rate_per_s]) * dt_s, F.T * dt_s
+    E = scipy.linalg.expm(M)
+    Phi = E[3:, 3:].T
+    Q = Phi @ E[:3, 3:]
+    P = np.zeros((n + 1, 3, 3))
+    for k in range(1, n + 1):
+        P[k] = Phi @ P[k - 1] @ Phi.T + Q
+    P_end = P[n, :2, :2]
+    gain, variance = np.empty((n - 1, 2)), np.empty(n - 1)
+    ahead = np.eye(3)  # Φ^(n-k), from k = n - 1 down
+    for k in range(n - 1, 0, -1):
+        ahead = ahead @ Phi
+        cross = (ahead @ P[k])[:2, 1]  # Cov([r, ε](T), ε(t_k))
+        gain[k - 1] = np.linalg.solve(P_end, cross)
+        variance[k - 1] = P[k, 1, 1] - cross @ gain[k - 1]
+    return gain, variance
+
+
+def _bridge_noise(stretches, length_m: float, duration_s: float, kind: str):
+    """(grade σ, velocity σ, a_lf's rate B_b and σ_b over the bridge) from ``_bridge_trials``.
+
+    B_b is 1 / the grade error's correlation time. σ_b makes a_lf's velocity error as large as the
+    trials': across an outage (Hermite) as a smoother sees it, pinned by the GNSS at both ends, so
+    the trials' velocity errors less their conditional mean on (r(T), ε(T)) (``pinned_velocity_error``)
+    against its conditional variance; past the last epoch (hold) as the filter sees it, unpinned.
+    """
+    w = int(round(length_m / GRADE_SPACING_M))
+    if w < 2 or duration_s <= 0:
+        return 0.0, 0.0, 0.0, 0.0
+    speed_mps = length_m / duration_s
+    trials = _bridge_trials(stretches, w, kind)
+    if trials is None:  # nothing to try it on: the spread of grade, correlated over the whole bridge
+        grade_rms, height_rms, _ = bridge_errors(stretches, length_m, kind)
+        rate = 1.0 / duration_s
+        velocity_rms = STANDARD_GRAVITY_MPS2 * height_rms / speed_mps
+        unpinned = _integrated_gauss_markov_mean_variance(rate, duration_s)
+        return grade_rms, velocity_rms, rate, velocity_rms / np.sqrt(unpinned)
+    grade, height = trials
+    dt = GRADE_SPACING_M / speed_mps
+    rate = 1.0 / (min(_correlation_steps(grade), w) * dt)
+    velocity = STANDARD_GRAVITY_MPS2 * height / speed_mps  # (trials, w - 1) at t = k dt
+    velocity_rms = float(np.sqrt(np.mean(velocity**2)))
+    if kind != "hermite":
+        return float(np.sqrt(np.mean(grade**2))), velocity_rms, rate, \
+            velocity_rms / np.sqrt(_integrated_gauss_markov_mean_variance(rate, duration_s))
+    gain, variance = pinned_velocity_error(rate, dt, w)
+    position_end = integrate.trapezoid(np.pad(velocity, ((0, 0), (1, 1))), dx=dt, axis=1)  # ε is 0 at both ends
+    residual = velocity - position_end[:, None] * gain[None, :, 0]
+    sigma = float(np.sqrt(np.mean(residual**2) / np.mean(variance)))
+    return float(np.sqrt(np.mean(grade**2))), velocity_rms, rate, sigma
+
+
+def _integrated_gauss_markov_mean_variance(rate_per_s: float, duration_s: float) -> float:
+    """Mean over [0, T] of Var ∫₀ᵗ x for a unit-σ Gauss-Markov x of rate B from nothing at 0:
+    (2/B²) h(Bt), h(y) = y + 2(e^{-y} - 1) - (e^{-2y} - 1)/2, averaged: 2 H(BT) / (B³T), H = ∫h
+    (a series below BT = 0.05, where the closed form cancels)."""
+    y = rate_per_s * duration_s
+    if y < 0.05:
+        H = y**4 / 12.0 - y**5 / 20.0 + 7.0 * y**6 / 360.0
+    else:
+        H = 0.5 * y**2 - 2.0 * np.expm1(-y) - 1.5 * y + 0.25 * np.expm1(-2.0 * y)
+    return 2.0 * H / (rate_per_s**3 * duration_s)
+
+
+def _road_profile(t_s: np.ndarray, r_enu_m: np.ndarray):
+    """What ``road_grade`` and ``grade_bridges`` share: (s (k,), speed (k,), distinct s, their mean
+    heights, the epoch before each outage, the Savitzky-Golay window along the road in m)."""
+    s, speed = travelled_distance_m(t_s, r_enu_m)
+    window_m = min(GRADE_WINDOW_M, 0.5 * s[-1])  # a short drive: half of what it travelled
+    s_unique, first = np.unique(s, return_index=True)
+    counts = np.diff(np.r_[first, s.size])
+    u_mean = np.add.reduceat(r_enu_m[:, 2], first) / counts  # a stop: its heights averaged
+    dt = float(np.median(np.diff(t_s)))
+    outages = np.flatnonzero(np.diff(t_s) > 1.5 * dt)  # the epoch before each gap in time
+    return s, speed, s_unique, u_mean, outages, window_m
 
 
 def road_grade(t_s: np.ndarray, r_enu_m: np.ndarray, t_query_s: np.ndarray | None = None) -> np.ndarray:
@@ -164,18 +364,35 @@ def road_grade(t_s: np.ndarray, r_enu_m: np.ndarray, t_query_s: np.ndarray | Non
     its distance as the window; one that moves less than 20 m has no measurable grade: zero.
     """
     t_query_s = t_s if t_query_s is None else t_query_s
-    s, speed = travelled_distance_m(t_s, r_enu_m)
-    window_m = min(GRADE_WINDOW_M, 0.5 * s[-1])  # a short drive: half of what it travelled
+    s, speed, s_unique, u_mean, outages, window_m = _road_profile(t_s, r_enu_m)
     if window_m < MIN_GRADE_WINDOW_M:
         return np.zeros(np.shape(t_query_s))
-    s_unique, first = np.unique(s, return_index=True)
-    counts = np.diff(np.r_[first, s.size])
-    u_mean = np.add.reduceat(r_enu_m[:, 2], first) / counts  # a stop: its heights averaged
-    dt = float(np.median(np.diff(t_s)))
-    outages = np.flatnonzero(np.diff(t_s) > 1.5 * dt)  # the epoch before each gap in time
     grade_of = _grade_of_distance(s_unique, u_mean, s[outages], window_m)
     distance = interpolate.CubicHermiteSpline(t_s, s, speed)(np.clip(t_query_s, t_s[0], t_s[-1]))
     return grade_of(np.maximum.accumulate(distance))  # the spline can dip a hair between stopped epochs
+
+
+def grade_bridges(t_s: np.ndarray, r_enu_m: np.ndarray, t_first_s: float, t_last_s: float) -> tuple:
+    """The ``Bridge``s of a run: its outages, and what lies before t_s[0] or after t_s[-1].
+
+    Args:
+        t_s (k,), r_enu_m (k, 3): the fixed epoch-wise baselines (as ``road_grade``).
+        t_first_s, t_last_s: the first and last accelerometer sample.
+    """
+    s, speed, s_unique, u_mean, outages, window_m = _road_profile(t_s, r_enu_m)
+    stretches = _grade_stretches(s_unique, u_mean, s[outages], max(window_m, MIN_GRADE_WINDOW_M))
+    dt = float(np.median(np.diff(t_s)))
+    spans = [(t_s[k], t_s[k + 1], s[k + 1] - s[k], "hermite") for k in outages]
+    if t_s[0] - t_first_s > 1.5 * dt:
+        spans.insert(0, (t_first_s, t_s[0], speed[0] * (t_s[0] - t_first_s), "hold"))
+    if t_last_s - t_s[-1] > 1.5 * dt:
+        spans.append((t_s[-1], t_last_s, speed[-1] * (t_last_s - t_s[-1]), "hold"))
+    bridges = []
+    for t0, t1, length, kind in spans:
+        grade_rms, velocity_rms, rate, sigma = _bridge_noise(stretches, length, t1 - t0, kind)
+        bridges.append(Bridge(float(t0), float(t1), float(length), STANDARD_GRAVITY_MPS2 * grade_rms,
+                              velocity_rms, rate, sigma))
+    return tuple(bridges)
 
 
 def grade_force_mps2(grade, mounting_yaw_rad: float) -> np.ndarray:
@@ -276,5 +493,6 @@ def restore(t_s, ax_mps2, ay_mps2, theta_rad, corner_hz: float, mounting_yaw_rad
     force -= correction
     c0, c1 = coefficients[0], coefficients[1]
     offset = c1 / (2.0 * np.pi * corner_hz)  # c1 = ω_c b, c0 = y(0) - f(0)
+    bridges = grade_bridges(gnss_t_s, gnss_enu_m, t_s[0], t_s[-1])
     return Restoration(force[:, 0], force[:, 1], offset, y[0] - c0, float(np.max(np.abs(grade))), rms,
-                       int(dropouts.size))
+                       int(dropouts.size), bridges)

@@ -21,7 +21,7 @@ import gtsam
 import numpy as np
 
 from kalman_baseline.filter import _events, initial_state
-from kalman_baseline.inputs import FilterInputs
+from kalman_baseline.inputs import FilterInputs, interval_models, interval_of
 from phasefusion.measurements import ACCEL_H
 from phasefusion.model import N_STATES, POS, StateModel
 
@@ -77,6 +77,8 @@ def build_event_graph(model: StateModel, inputs: FilterInputs, initial_states: n
     events = _events(inputs)
     times = np.array([e[0] for e in events])
     kinds = np.array([e[1] for e in events])
+    models = interval_models(model, inputs)  # a_lf's σ per interval of the GNSS epochs
+    interval = interval_of(inputs, times)
     x0, P0 = initial_state(model, inputs, times[0])
     graph = gtsam.NonlinearFactorGraph()
     initial = gtsam.Values()
@@ -89,7 +91,7 @@ def build_event_graph(model: StateModel, inputs: FilterInputs, initial_states: n
         x_init = x0 if initial_states is None else initial_states[k]
         initial.insert(X(k), np.asarray(x_init, float))
         if k > 0:
-            Phi, Q = model.discretize(max(t - times[k - 1], 0.0))
+            Phi, Q = models[interval[k]].discretize(max(t - times[k - 1], 0.0))
             if np.any(np.diag(Q) > 0):
                 graph.add(_linear([(X(k - 1), -Phi), (X(k), np.eye(N_STATES))], np.zeros(N_STATES), Q))
             else:  # the same instant: the states are equal (a very stiff constraint)

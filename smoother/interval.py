@@ -24,7 +24,7 @@ import gtsam
 import numpy as np
 
 from kalman_baseline.filter import initial_state
-from kalman_baseline.inputs import FilterInputs
+from kalman_baseline.inputs import FilterInputs, interval_models, interval_of
 from phasefusion.measurements import ACCEL_H
 from phasefusion.model import N_STATES, StateModel
 
@@ -139,8 +139,9 @@ def _gtsam_interval(model, inputs, layout, j):
     times = np.concatenate([[layout.anchor_times[j]], inputs.accel_t_rel_s[inside] if count else [],
                             [layout.anchor_times[j + 1]]])
     linear = gtsam.GaussianFactorGraph()
+    own = interval_models(model, inputs)[int(interval_of(inputs, layout.anchor_times[j + 1]))]  # its a_lf σ
     for i in range(len(chain) - 1):
-        Phi, Q = model.discretize(times[i + 1] - times[i])
+        Phi, Q = own.discretize(times[i + 1] - times[i])
         W = _whitened(Q)
         linear.add(gtsam.JacobianFactor(chain[i], -W @ Phi, chain[i + 1], W, np.zeros(N_STATES),
                                         gtsam.noiseModel.Unit.Create(N_STATES)))

@@ -5,7 +5,9 @@ at an anchor's time (within ``SAME_TIME_S``) belongs to that anchor; the others 
 inside one interval, in time order, so interval j holds the contiguous samples
 first[j] … first[j] + count[j] - 1 and is crossed in count[j] + 1 steps. The steps' Δt take
 few distinct values (1 ms on the sample clock's grid, and each interval's two end gaps), so Φ(Δt),
-Q(Δt) are formed once per distinct Δt by ``StateModel.discretize``.
+Q(Δt) are formed once per distinct Δt by ``StateModel.discretize`` — once per distinct Δt and
+interval where a_lf's σ is the interval's own (an outage whose road grade is bridged:
+``kalman_baseline.inputs.interval_lf_parameters``).
 """
 
 from __future__ import annotations
@@ -14,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from kalman_baseline.inputs import FilterInputs
+from kalman_baseline.inputs import FilterInputs, interval_models, interval_of
 from phasefusion.measurements import ACCEL_H
 from phasefusion.model import N_STATES, StateModel
 
@@ -27,7 +29,9 @@ class IntervalLayout:
         anchor_times: (J,) increasing; anchor_sample: (J,) the sample at each anchor, or -1.
         first, count: (J-1,) each interval's first inner sample and number of them.
         step_offset: (J-1,) where interval j's count[j] + 1 steps start in the step arrays.
-        step_u: (S,) each step's index into dt_unique_s, the distinct step lengths (s).
+        step_u: (S,) each step's index into dt_unique_s, the distinct step lengths (s), and
+        unique_interval: (U,) the interval of the GNSS epochs whose own a_lf σ each distinct step
+        takes (``inputs.interval_of``), or -1 for the model's.
     """
 
     anchor_times: np.ndarray
@@ -37,6 +41,7 @@ class IntervalLayout:
     step_offset: np.ndarray
     step_u: np.ndarray
     dt_unique_s: np.ndarray
+    unique_interval: np.ndarray
 
 
 def interval_layout(inputs: FilterInputs) -> IntervalLayout:
@@ -61,9 +66,17 @@ def interval_layout(inputs: FilterInputs) -> IntervalLayout:
     start = np.concatenate([[0], np.cumsum(count)[:-1]]).astype(int)  # position in ``inner``
     first = inner[np.minimum(start, inner.size - 1)] if inner.size else np.zeros(n_intervals, int)
     dt_s = np.diff(np.sort(np.concatenate([anchors, t_acc[inner]])))  # a_j, its samples, a_j+1, …
-    dt_unique_s, step_u = np.unique(dt_s, return_inverse=True)
+    own = interval_of(inputs, anchors[1:])  # the interval of GNSS epochs each anchor interval lies in
+    bridged = np.zeros(own.size, bool) if inputs.bridge_lf_sigma_mps2 is None else inputs.bridge_lf_sigma_mps2[own] > 0
+    if bridged.any():
+        step_interval = np.repeat(np.where(bridged, own, -1), count + 1)
+        unique, step_u = np.unique(np.column_stack([dt_s, step_interval]), axis=0, return_inverse=True)
+        dt_unique_s, unique_interval = unique[:, 0].copy(), unique[:, 1].astype(int)
+    else:  # the common case: the Δt alone
+        dt_unique_s, step_u = np.unique(dt_s, return_inverse=True)
+        unique_interval = np.full(dt_unique_s.size, -1)
     return IntervalLayout(anchors, anchor_sample, first, count, start + np.arange(n_intervals), step_u.ravel(),
-                          dt_unique_s)
+                          dt_unique_s, unique_interval)
 
 
 def state_groups(model: StateModel) -> list[list[int]]:
@@ -110,6 +123,9 @@ def interval_algebra(model: StateModel, inputs: FilterInputs, layout: IntervalLa
     W = np.linalg.inv(np.linalg.cholesky(model.accel_sigma_mps2**2 * np.eye(2)))
     H_w = W @ ACCEL_H  # unit noise: sequential scalar updates are exact
     Phi_all, Q_all = model.discretize(layout.dt_unique_s) if U else (np.empty((0, 12, 12)),) * 2
+    models = interval_models(model, inputs)
+    for u in np.flatnonzero(layout.unique_interval >= 0):  # bridged intervals: their own a_lf σ
+        Phi_all[u], Q_all[u] = models[layout.unique_interval[u]].discretize(float(layout.dt_unique_s[u]))
     Phi = np.tile(np.eye(p), (G, U, 1, 1))  # pad states: Φ = I, Q = I, never measured
     Q = np.tile(np.eye(p), (G, U, 1, 1))
     H = np.zeros((G, H_w.shape[0], p))

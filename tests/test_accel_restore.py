@@ -8,7 +8,9 @@ from scipy import signal
 
 from eval.metrics import truth_at
 from kalman_baseline.inputs import filter_inputs
-from phasefusion.accel_restore import fit_offsets, grade_force_mps2, restore_dc, road_grade
+from phasefusion.accel_restore import (GRADE_SPACING_M, STANDARD_GRAVITY_MPS2, bridge_errors, fit_offsets,
+                                       pinned_velocity_error,
+                                       grade_force_mps2, restore_dc, road_grade)
 from phasefusion.errors import PhasefusionError
 from phasefusion.gnss.preprocess import preprocess
 from phasefusion.measurements import rotate_accelerometer
@@ -26,6 +28,12 @@ MIN_CORNER_RESIDUAL_RATIO = 5.0  # a 5 % wrong corner against the right one (mea
 ATOL_OFFSET_MPS2 = 1e-3  # the fitted output offset against the simulated one (measured 0.07e-3)
 MAX_RESIDUAL_MPS2 = 0.01  # the restored run's error below 1 Hz (measured 0.0019), against the
 MIN_RAW_MPS2 = 0.1  # ... the as-recorded sensor's, which misses everything below 0.2 Hz (0.59)
+ATOL_EXACT_BRIDGE = 1e-12  # a cubic Hermite reproduces a quadratic road exactly
+RTOL_BRIDGE = 0.01  # windows and points subsampled against every one (measured 1e-5 on the quadratic, 6e-4 wavy)
+RTOL_PINNED = 1e-6  # the exact steps against midpoint sums of 8000 white increments (measured 1.4e-7)
+BRIDGE_SIGMA_FACTOR = 1.5  # a bridge's σ against its true error, force and velocity (measured on
+# `outage` seed 43 1.08 and 1.04; force 1.59, 0.79, 1.62 on seeds 13 (40 s), 1 and 2 (300 s), velocity
+# 1.87 on seed 13)
 
 
 def _smooth_force(rng, n):
@@ -221,3 +229,99 @@ def test_the_filter_summary_reports_the_restoration(city):
     line = [s for s in summary_lines(fr) if s.startswith("accel")]
     assert len(line) == 1 and f"{fr.restoration.offset_mps2[0]:+.4f}" in line[0]
     np.testing.assert_allclose(fr.restoration.offset_mps2, meta["accelerometer"]["bias_mps2"], atol=ATOL_OFFSET_MPS2)
+
+
+def _road(s_m, u_m, slope):
+    return [(s_m, u_m, slope)]
+
+
+def test_bridge_error_is_exact_where_the_answer_is_known():
+    """A quadratic road (grade changing at c per metre): the Hermite bridge is exact; holding the grade
+    over L is off by c·x in grade and c·x²/2 in height at x (RMS c·L/√3 and c·L²/(2√5)); with no
+    window that fits, √2 times the grade's spread."""
+    c, length = 2e-4, 100.0
+    s = np.arange(0.0, 1000.0 + GRADE_SPACING_M / 2, GRADE_SPACING_M)
+    road = _road(s, 0.01 * s + 0.5 * c * s**2, 0.01 + c * s)
+    grade, height, _ = bridge_errors(road, length, "hermite")
+    assert grade < ATOL_EXACT_BRIDGE and height < ATOL_EXACT_BRIDGE
+    grade, height, _ = bridge_errors(road, length, "hold")
+    np.testing.assert_allclose(grade, c * length / np.sqrt(3.0), rtol=RTOL_BRIDGE)
+    np.testing.assert_allclose(height, c * length**2 / (2.0 * np.sqrt(5.0)), rtol=RTOL_BRIDGE)
+    short = _road(s[:100], road[0][1][:100], road[0][2][:100])  # 50 m of road known, 100 m bridged
+    np.testing.assert_allclose(bridge_errors(short, length)[0], np.sqrt(2.0) * np.std(short[0][2]), rtol=1e-12)
+    assert bridge_errors(road, 0.4) == (0.0, 0.0, 0.0)  # under a metre (a stop): nothing to bridge
+
+
+def test_bridge_error_on_a_wavy_road_equals_every_window_bridged():
+    """Heights of two waves (80 m and 300 m): the subsampled cross-validation against all windows, all points."""
+    from scipy import interpolate
+
+    s = np.arange(0.0, 2000.0, GRADE_SPACING_M)
+    k1, k2 = 2 * np.pi / 80.0, 2 * np.pi / 300.0
+    u = 0.05 * np.sin(k1 * s) + 1.0 * np.sin(k2 * s + 1.0)
+    slope = 0.05 * k1 * np.cos(k1 * s) + k2 * np.cos(k2 * s + 1.0)
+    w = 120  # 60 m
+    errors = []
+    for i in range(s.size - w):
+        bridge = interpolate.CubicHermiteSpline(s[[i, i + w]], u[[i, i + w]], slope[[i, i + w]])
+        errors.append(bridge(s[i + 1:i + w], 1) - slope[i + 1:i + w])
+    grade, _, correlation_m = bridge_errors(_road(s, u, slope), w * GRADE_SPACING_M)
+    errors = np.array(errors)
+    np.testing.assert_allclose(grade, np.sqrt(np.mean(errors**2)), rtol=RTOL_BRIDGE)
+    rho = [np.mean(errors[:, :w - 1 - d] * errors[:, d:]) / np.mean(errors**2) for d in range(w - 1)]
+    assert correlation_m == GRADE_SPACING_M * np.flatnonzero(np.array(rho) < np.exp(-1.0))[0]
+
+
+def test_the_outage_bridge_knows_how_wrong_its_grade_is(tmp_path_factory):
+    """8 s without GNSS at 90 km/h: the bridge's σ of force and of velocity, measured on the rest of the
+    road, against what its grade really gets wrong (the simulated road's), and the interval of epochs
+    that carries them to the estimators."""
+    from scipy import integrate
+
+    result, meta, folder = simulated(tmp_path_factory, "outage", 43, duration_s=60.0)
+    run = load_run(result.run_toml)
+    pre = preprocess(run)
+    inputs = filter_inputs(run, pre)
+    (bridge,) = inputs.restoration.bridges
+    epochs = pre.epochs[pre.epochs.fixed]
+    t = inputs.accel_t_rel_s
+    inside = (t > bridge.t_begin_s) & (t < bridge.t_end_s)
+    grade = road_grade(epochs.t_rel_s.to_numpy(), epochs[["e_m", "n_m", "u_m"]].to_numpy(), t[inside])
+    truth = truth_table(folder)
+    true_grade = np.interp(t[inside] + pre.t0_s, truth.gps_time_s.to_numpy(), truth.grade.to_numpy())
+    force_error = STANDARD_GRAVITY_MPS2 * (grade - true_grade)
+    velocity_error = integrate.cumulative_trapezoid(force_error, t[inside], initial=0.0)
+    for predicted, true in ((bridge.sigma_mps2, np.sqrt(np.mean(force_error**2))),
+                            (bridge.velocity_sigma_mps, np.sqrt(np.mean(velocity_error**2)))):
+        assert true / BRIDGE_SIGMA_FACTOR < predicted < BRIDGE_SIGMA_FACTOR * true
+    gnss_t = np.array([g.t_rel_s for g in inputs.gnss])
+    (bridged,) = np.flatnonzero(inputs.bridge_lf_sigma_mps2 > 0)
+    assert gnss_t[bridged - 1] == bridge.t_begin_s and gnss_t[bridged] == bridge.t_end_s
+    assert inputs.bridge_lf_sigma_mps2[bridged] == bridge.lf_sigma_mps2
+    assert inputs.bridge_lf_rate_per_s[bridged] == bridge.lf_rate_per_s
+
+
+def test_pinned_velocity_error_is_gaussian_conditioning_of_the_integrated_process():
+    """ε = ∫x, r = ∫ε for a unit Gauss-Markov x from nothing; the smoother's view, given r(T) and ε(T),
+    against conditioning the joint covariance written out from the white-noise increments (Euler)."""
+    rate, dt, n, sub = 0.7, 0.2, 40, 200
+    gain, variance = pinned_velocity_error(rate, dt, n)
+    h = dt / sub  # fine Euler steps; each a white increment of variance 2B·h
+    steps = n * sub
+    k = np.arange(steps)
+    # x(t) = Σ_j e^{-B(t - t_j)} w_j; ε(t) = Σ_j (1 - e^{-B(t - t_j)}) / B w_j; r(T) = Σ_j ∫ ε
+    t_j = (k + 0.5) * h
+    def row_eps(t):
+        return np.where(t_j < t, -np.expm1(-rate * np.clip(t - t_j, 0, None)) / rate, 0.0)
+    T = n * dt
+    tau = T - t_j
+    row_r = (tau + np.expm1(-rate * tau) / rate) / rate  # ∫ of (1 - e^{-Bu}) / B over u in (0, τ)
+    rows = np.array([row_eps(i * dt) for i in range(1, n)] + [row_r, row_eps(T)]) * np.sqrt(2 * rate * h)
+    C = rows @ rows.T
+    C_pin = C[-2:, -2:]
+    cross = C[:-2, -2:]
+    expected_gain = np.linalg.solve(C_pin, cross.T).T
+    expected_variance = np.diag(C[:-2, :-2]) - np.einsum("ij,ij->i", cross, expected_gain)
+    np.testing.assert_allclose(gain, expected_gain, rtol=RTOL_PINNED, atol=RTOL_PINNED * np.abs(gain).max())
+    np.testing.assert_allclose(variance, expected_variance, rtol=RTOL_PINNED,
+                               atol=RTOL_PINNED * variance.max())

@@ -1,13 +1,15 @@
 """The compiled, checkpointed RTS pass equals the plain one, rts_smooth(forward_filter(..., keep_steps=True)):
 single and double differences, full and marginal covariances, and through a GNSS outage cut into pieces."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 from kalman_baseline.fast import _propagate, filter_parameters, forward_filter_checkpointed
 from kalman_baseline.fast_rts import marginal_covariance, rts_backward, rts_smooth_fast
 from kalman_baseline.filter import FilterResult, forward_filter
-from kalman_baseline.inputs import FilterInputs, filter_inputs
+from kalman_baseline.inputs import FilterInputs, filter_inputs, interval_lf_parameters, interval_of
 from kalman_baseline.rts import rts_smooth
 from phasefusion.gnss.preprocess import preprocess
 from phasefusion.run import load_run
@@ -32,6 +34,8 @@ ATOL_RECURSION_M = 1e-11
 RTOL_RECURSION_MEAN_SIGMA = 3e-9
 RTOL_RECURSION_COV = 1e-7
 CHUNK_SAMPLES = 1000  # cuts the 6 s outage into six pieces
+BRIDGE_LF_SIGMA_MPS2 = 0.1  # a bridge's own a_lf process, as on the `outage` drives (σ 0.008-0.22 m/s²,
+BRIDGE_LF_RATE_PER_S = 0.7  # 1/B 1.2-1.9 s: bench/outage_gap.py)
 
 
 @pytest.fixture(scope="module")
@@ -48,6 +52,14 @@ def _window(inputs: FilterInputs, start_s, stop_s, gap_s=None):
                  and not (gap_s is not None and gap_s[0] <= g.t_rel_s < gap_s[1]))
     return FilterInputs(inputs.t0_s, inputs.accel_t_rel_s[keep], inputs.accel_enu_mps2[keep], inputs.theta_rad[keep],
                         gnss, inputs.gnss_interval_s)
+
+
+def _bridged(inputs: FilterInputs, gap_s, sigma_mps2, rate_per_s=None):
+    """The inputs with the interval of GNSS epochs across gap_s bridged: a_lf's own (σ_b, B_b) there."""
+    sigma, rate = np.zeros(len(inputs.gnss) + 1), np.zeros(len(inputs.gnss) + 1)
+    sigma[interval_of(inputs, gap_s[1])] = sigma_mps2
+    rate[interval_of(inputs, gap_s[1])] = BRIDGE_LF_RATE_PER_S if rate_per_s is None else rate_per_s
+    return dataclasses.replace(inputs, bridge_lf_sigma_mps2=sigma, bridge_lf_rate_per_s=rate)
 
 
 def _in_sigmas(x, x_ref, P_ref):
@@ -123,11 +135,13 @@ def test_backward_pass_equals_rts_over_the_compiled_steps(smoothed):
     assert _relative_to_sigmas(P_s, P_ref) < RTOL_RECURSION_COV
 
 
-def test_rts_through_an_outage_cut_into_pieces(clean_inputs):
-    """6 s without GNSS (longer than a piece): the same answer as the plain pass and as uncut pieces."""
+@pytest.mark.parametrize("bridge_sigma_mps2", [0.0, BRIDGE_LF_SIGMA_MPS2], ids=["grade-known", "grade-bridged"])
+def test_rts_through_an_outage_cut_into_pieces(clean_inputs, bridge_sigma_mps2):
+    """6 s without GNSS (longer than a piece): the same answer as the plain pass and as uncut pieces,
+    also where the outage's a_lf has its own σ (a bridged road grade)."""
     model, inputs = clean_inputs
     gap_s = (15.0, 21.0)
-    window = _window(inputs, 12.0, 24.0, gap_s)
+    window = _bridged(_window(inputs, 12.0, 24.0, gap_s), gap_s, bridge_sigma_mps2)
     x_plain, P_plain = rts_smooth(forward_filter(model, window, keep_steps=True))
     forward, x_s, P_s = rts_smooth_fast(model, window, covariance="full", chunk_samples=CHUNK_SAMPLES)
     _, x_uncut, P_uncut = rts_smooth_fast(model, window, covariance="full")
@@ -144,3 +158,21 @@ def test_rts_through_an_outage_cut_into_pieces(clean_inputs):
     assert np.argmax(sd_filtered) == sd_filtered.size - 1
     assert sd_smoothed[-1] < 0.5 * sd_filtered[-1]
     assert 0.25 * sd_smoothed.size < np.argmax(sd_smoothed) < 0.75 * sd_smoothed.size
+    if bridge_sigma_mps2 > 0:  # the bridge's error widens both, on the plain path as on the compiled
+        known = _window(inputs, 12.0, 24.0, gap_s)
+        P_known = forward_filter(model, known).P[inside]
+        assert np.all(forward.P[inside, 0, 0] >= P_known[:, 0, 0])
+        assert forward.P[inside, 0, 0][-1] > P_known[-1, 0, 0]  # (by 1 %: this model's own σ_lf is 0.5)
+
+
+def test_a_bridged_interval_takes_the_bridges_own_gauss_markov(clean_inputs):
+    """Over the outage a_lf takes the bridge's rate and σ² = σ_lf² + σ_b² (eq. 16); elsewhere the model's."""
+    model, inputs = clean_inputs
+    gap_s = (15.0, 21.0)
+    window = _bridged(_window(inputs, 12.0, 24.0, gap_s), gap_s, BRIDGE_LF_SIGMA_MPS2, BRIDGE_LF_RATE_PER_S)
+    j = interval_of(window, gap_s[1])
+    sigma, rate = interval_lf_parameters(model, window)
+    assert rate[j] == BRIDGE_LF_RATE_PER_S
+    np.testing.assert_allclose(sigma[j] ** 2, model.lf_sigma_mps2**2 + BRIDGE_LF_SIGMA_MPS2**2, rtol=1e-14)
+    np.testing.assert_array_equal(np.delete(sigma, j), model.lf_sigma_mps2)  # the grade is known elsewhere
+    np.testing.assert_array_equal(np.delete(rate, j), model.lf_rate_per_s)

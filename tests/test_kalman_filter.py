@@ -21,6 +21,8 @@ ATOL_DENSE_MEAN_M = 3e-8  # RTS vs dense least squares, position (m): 1.3e-8 mea
 RTOL_DENSE_COV = 1e-6
 ATOL_FAST_POS_M = 1e-7  # compiled vs plain filter after 30 000 steps (different operation order)
 RTOL_FAST_COV = 1e-5  # of σ_i σ_j: τ collapses from 22 m to mm at every GNSS epoch (cancellation)
+MIN_GAP_COVERAGE = 0.95  # k=2, e and n inside the outage (measured 1.000 / 1.000)
+MAX_GAP_RMS_M = 0.10  # horizontal, inside the outage (measured 0.065)
 COLUMNS = ["e_m", "n_m", "u_m", "ve_mps", "vn_mps", "vu_mps", "ae_mps2", "an_mps2", "au_mps2"]
 
 
@@ -229,3 +231,31 @@ def test_filter_inputs_equal_a_plain_group_per_epoch(short_drive):
         np.testing.assert_array_equal(got.sat_rov_enu_m, rows[["sat_rov_e_m", "sat_rov_n_m", "sat_rov_u_m"]].to_numpy())
         np.testing.assert_array_equal(got.sat_ref_enu_m, rows[["sat_ref_e_m", "sat_ref_n_m", "sat_ref_u_m"]].to_numpy())
         np.testing.assert_array_equal(got.fixed_baseline_enu_m, pre.epochs[["e_m", "n_m", "u_m"]].iloc[epoch].to_numpy(float))
+
+
+def test_the_smoother_is_honest_through_an_outage_whose_grade_is_bridged(tmp_path_factory):
+    """8 s without GNSS at 90 km/h, tuned: the RTS pass (= the batch smoother) covers its error inside the
+    outage, where with the bridged grade taken as known it covered 3 % of north and 2 % of speed
+    (bench/outage_gap.py, seed 43); its error there falls from 17 to 7 cm."""
+    import dataclasses
+
+    from eval.metrics import truth_at
+    from kalman_baseline.fast_rts import rts_smooth_fast
+    from phasefusion.tuning import identify_run
+
+    result, meta, folder = simulated(tmp_path_factory, "outage", 43, duration_s=60.0)
+    run = load_run(result.run_toml)
+    pre = preprocess(run)
+    model = identify_run(run, pre).apply(run.model)
+    inputs = filter_inputs(run, pre)
+    (bridge,) = inputs.restoration.bridges
+    t = inputs.accel_t_rel_s
+    inside = (t > bridge.t_begin_s) & (t < bridge.t_end_s)
+    truth = truth_at(run.truth, t[inside] + inputs.t0_s)
+    for these, honest in ((inputs, True), (dataclasses.replace(inputs, bridge_lf_sigma_mps2=None), False)):
+        _, x, P = rts_smooth_fast(model, these)
+        error = x[inside, :2] - truth[["e_m", "n_m"]].to_numpy()
+        covered = np.mean(np.abs(error) <= 2 * np.sqrt(P[inside, :2]), axis=0)
+        assert np.all(covered >= MIN_GAP_COVERAGE) == honest
+        if honest:
+            assert np.sqrt(np.mean(np.sum(error**2, axis=1))) < MAX_GAP_RMS_M

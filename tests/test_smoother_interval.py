@@ -2,6 +2,8 @@
 equals the plain per-sample graph: at every anchor and at every recovered sample, means and
 covariances, for both eliminations (compiled, and GTSAM's QR as the reference)."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -16,18 +18,25 @@ from .test_kalman_filter import _decimated, _window, short_drive  # noqa: F401  
 
 ATOL_MEAN_M = 1e-6
 RTOL_COV = 1e-6
-CASES = [(50, 7.0), (1, 5.3)]  # accelerometer at 20 Hz for 2 s, and at the full 1 kHz for 0.3 s
+# accelerometer at 20 Hz for 2 s, and at the full 1 kHz for 0.3 s; then 20 Hz with one interval of
+# GNSS epochs given its own a_lf σ (a bridged road grade: inputs.interval_lf_parameters), σ_b as large as
+# the model's σ_lf: the compiled path with the interval's own (σ, B) ignored is 7.4e-5 m off (measured)
+CASES = [(50, 7.0, 0.0), (1, 5.3, 0.0), (50, 7.0, 0.5)]
 ELIMINATIONS = ["compiled", "gtsam"]
 
 
-@pytest.fixture(scope="module", params=CASES, ids=["20Hz-2s", "1kHz-0.3s"])
+@pytest.fixture(scope="module", params=CASES, ids=["20Hz-2s", "1kHz-0.3s", "20Hz-2s-bridged"])
 def plain(request, short_drive):  # noqa: F811
     """One window, and its plain graph's solution and marginals."""
-    factor, stop_s = request.param
+    factor, stop_s, bridge_sigma_mps2 = request.param
     run, pre, inputs, folder = short_drive
     window = _window(inputs, 5.0, stop_s)
     if factor > 1:
         window = _decimated(window, factor)
+    if bridge_sigma_mps2 > 0:
+        sigma, rate = np.zeros(len(window.gnss) + 1), np.zeros(len(window.gnss) + 1)
+        sigma[3], rate[3] = bridge_sigma_mps2, 0.7
+        window = dataclasses.replace(window, bridge_lf_sigma_mps2=sigma, bridge_lf_rate_per_s=rate)
     model = run.model
     forward = forward_filter(model, window, keep_steps=True)
     xs, _ = rts_smooth(forward, every_step=True)
