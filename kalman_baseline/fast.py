@@ -29,6 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from phasefusion.measurements import phase_variance_scale
 from phasefusion.model import StateModel
 
 from .filter import (STATUS_COAST, STATUS_FIXED, STATUS_INIT, FilterResult, _update, gnss_linearization,
@@ -119,11 +120,12 @@ def _accel_update(x, P, z, r_var):
 
 
 @njit(cache=True)
-def _sd_update(x, P, sat_ref, sat_rov, z, a2, b2):
+def _sd_update(x, P, sat_ref, sat_rov, z, a2, b2, scale):
     """Single-difference update (eq. 4, τ in the state) in Joseph form; returns the NIS.
 
     h = |s_rov - r| - |s_ref| + τ, H = [-u, 0, …, 1], R diagonal with the elevation weighting
-    σ² = a² + b²/sin²(el) at each receiver, exactly as ``measurements.single_difference``.
+    σ² = a² + b²/sin²(el) at each receiver times each row's ``scale`` (L2's ratio²), exactly as
+    ``measurements.single_difference``.
     """
     m = z.shape[0]
     HP = np.empty((m, 12))
@@ -138,7 +140,7 @@ def _sd_update(x, P, sat_ref, sat_rov, z, a2, b2):
         y[i] = z[i] - (rng - ref + x[11])
         sin_rov = max(np.sin(np.arctan2(lu, np.sqrt(le * le + ln * ln))), 1e-3)
         sin_ref = max(np.sin(np.arctan2(sat_ref[i, 2], np.sqrt(sat_ref[i, 0] ** 2 + sat_ref[i, 1] ** 2))), 1e-3)
-        var[i] = 2.0 * a2 + b2 / (sin_rov * sin_rov) + b2 / (sin_ref * sin_ref)
+        var[i] = scale[i] * (2.0 * a2 + b2 / (sin_rov * sin_rov) + b2 / (sin_ref * sin_ref))
         for j in range(12):
             HP[i, j] = -u[i, 0] * P[0, j] - u[i, 1] * P[1, j] - u[i, 2] * P[2, j] + P[11, j]
     S = np.empty((m, m))
@@ -307,7 +309,8 @@ def _forward(model: StateModel, inputs: FilterInputs, differences: str, covarian
         epoch = inputs.gnss[j]
         _propagate(x, P, max(gnss_t[j] - t_prev, 0.0), *params)  # x⁻, P⁻ at the epoch, eq. (18)
         if differences == "single":
-            nis.append(_sd_update(x, P, epoch.sat_ref_enu_m, epoch.sat_rov_enu_m, epoch.z_m, *weights))
+            scale = np.ones(epoch.z_m.size) if epoch.freq is None else phase_variance_scale(model, epoch.freq)
+            nis.append(_sd_update(x, P, epoch.sat_ref_enu_m, epoch.sat_rov_enu_m, epoch.z_m, *weights, scale))
             nis_dof.append(epoch.z_m.size)
         else:
             H, z_lin, R = gnss_linearization(model, x, epoch, differences)

@@ -175,7 +175,7 @@ def _cmd_tune(args) -> int:
     model = tuning.apply(run.model)
     comment = (f"identified by phasefusion tune from {run.path.name}: structure function (eq. 14) of the "
                f"GNSS-only acceleration for alpha,\nautocorrelation of GNSS-only minus accelerometer for B and "
-               f"sigma_lf, fixed phase residuals for phase_sigma_m and phase_sigma_elev_m,\n"
+               f"sigma_lf, fixed phase residuals for phase_sigma_m, phase_sigma_elev_m and phase_sigma_l2_ratio,\n"
                f"the accelerometers' structure function at lag 0 for accel_sigma_mps2")
     path = write_model_file(model, args.out, comment=comment)
     a = tuning.alpha_m2ps5
@@ -183,7 +183,7 @@ def _cmd_tune(args) -> int:
     print(f"B          {tuning.lf_rate_per_s:.4g} 1/s (time constant {1 / tuning.lf_rate_per_s:.3g} s), "
           f"sigma_lf {tuning.lf_sigma_mps2:.4g} m/s² (eq. 16)")
     print(f"phase      {1e3 * tuning.phase_sigma_m[0]:.2f} mm + {1e3 * tuning.phase_sigma_m[1]:.2f} mm/sin(el) "
-          f"per receiver (from the fixed residuals)")
+          f"per receiver on L1, {tuning.phase_sigma_m[2]:.2f} times that on L2 (from the fixed residuals)")
     print(f"accel σ    {tuning.accel_sigma_mps2:.4g} m/s² (eq. 14 at lag 0: the accelerometers' white noise)")
     if args.plots:
         for plot in write_plots(tuning, args.plots):

@@ -73,8 +73,11 @@ def accelerometer(model: StateModel, x: np.ndarray) -> Linearization:
 # --- carrier phase and code ---------------------------------------------------------------------
 
 
-def undifferenced_variance_m2(model: StateModel, elevation_rad, kind: str = "phase") -> np.ndarray:
-    """σ²(el) = a² + b²/sin²(el) of one receiver's phase or code observation, m²."""
+def undifferenced_variance_m2(model: StateModel, elevation_rad, kind: str = "phase", freq=None) -> np.ndarray:
+    """σ²(el) = a² + b²/sin²(el) of one receiver's phase or code observation, m².
+
+    freq: each row's frequency (1 or 2), or None for L1: an L2 phase takes phase_sigma_l2_ratio² of it.
+    """
     if kind == "phase":
         a, b = model.phase_sigma_m, model.phase_sigma_elev_m
     elif kind == "code":
@@ -82,7 +85,15 @@ def undifferenced_variance_m2(model: StateModel, elevation_rad, kind: str = "pha
     else:
         raise ValueError(f"kind must be 'phase' or 'code', not {kind!r}")
     sin_el = np.sin(np.asarray(elevation_rad, float))
-    return a**2 + b**2 / np.maximum(sin_el, 1e-3) ** 2
+    variance = a**2 + b**2 / np.maximum(sin_el, 1e-3) ** 2
+    if kind == "phase" and freq is not None:
+        variance = variance * phase_variance_scale(model, freq)
+    return variance
+
+
+def phase_variance_scale(model: StateModel, freq) -> np.ndarray:
+    """Each phase row's variance over an L1 row's at its elevation: 1 on L1, phase_sigma_l2_ratio² on L2."""
+    return np.where(np.asarray(freq) == 2, model.phase_sigma_l2_ratio**2, 1.0)
 
 
 def _ranges(x, sat_ref_enu_m, sat_rov_enu_m):
@@ -96,7 +107,7 @@ def _ranges(x, sat_ref_enu_m, sat_rov_enu_m):
 
 
 def single_difference(
-    model: StateModel, x: np.ndarray, sat_ref_enu_m, sat_rov_enu_m, kind: str = "phase"
+    model: StateModel, x: np.ndarray, sat_ref_enu_m, sat_rov_enu_m, kind: str = "phase", freq=None
 ) -> Linearization:
     """Between-receiver single differences, eq. (4) after N and Δl are removed.
 
@@ -107,6 +118,7 @@ def single_difference(
         x: (12,) state.
         sat_ref_enu_m, sat_rov_enu_m: (m, 3) satellite positions for each receiver, ENU metres.
         kind: "phase" or "code" selects the noise.
+        freq: (m,) each row's frequency (1, 2), or None for L1 (``undifferenced_variance_m2``).
     Returns:
         Linearization with R diagonal: σ²_ref(el_ref) + σ²_rov(el_rov) per satellite.
     """
@@ -118,8 +130,8 @@ def single_difference(
     H[:, CLOCK] = 1.0
     el_ref, _ = elevation_azimuth_rad(sat_ref)
     el_rov, _ = elevation_azimuth_rad(los_rov)
-    variance = undifferenced_variance_m2(model, el_ref, kind) + undifferenced_variance_m2(
-        model, el_rov, kind
+    variance = undifferenced_variance_m2(model, el_ref, kind, freq) + undifferenced_variance_m2(
+        model, el_rov, kind, freq
     )
     return Linearization(prediction, H, np.diag(variance))
 
@@ -146,6 +158,7 @@ def double_difference(
     sat_rov_enu_m,
     kind: str = "phase",
     reference: int | None = None,
+    freq=None,
 ) -> DoubleDifference:
     """Double differences against a reference satellite: τ cancels, the noise is correlated.
 
@@ -153,8 +166,9 @@ def double_difference(
 
     Args:
         reference: index of the reference satellite; by default the highest elevation one.
+        freq: (m,) each row's frequency, as for ``single_difference``.
     """
-    sd = single_difference(model, x, sat_ref_enu_m, sat_rov_enu_m, kind)
+    sd = single_difference(model, x, sat_ref_enu_m, sat_rov_enu_m, kind, freq)
     m = sd.prediction.shape[0]
     if m < 2:
         raise ValueError("a double difference needs at least two satellites")

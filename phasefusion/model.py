@@ -46,8 +46,10 @@ class StateModel:
         clock_rw_psd_m2ps: q_τ, random-walk density of the receiver clock difference.
     Measurements:
         accel_sigma_mps2: white noise of each accelerometer axis (eq. 1, 15).
-        phase_sigma_m, phase_sigma_elev_m: undifferenced carrier-phase noise per receiver,
+        phase_sigma_m, phase_sigma_elev_m: undifferenced carrier-phase noise per receiver on L1,
             σ²(el) = a² + b²/sin²(el) with a, b these two (RTKLIB's elevation weighting).
+        phase_sigma_l2_ratio: L2's phase σ over L1's at the same elevation (a and b alike): a
+            receiver tracks L2 several dB below L1 (semi-codeless P2), twice the noise on `outage`.
         code_sigma_m, code_sigma_elev_m: the same for code (pseudorange).
         elevation_mask_deg: satellites below it are not used.
     Prior of the first state (both estimators start from the same one):
@@ -62,6 +64,7 @@ class StateModel:
     accel_sigma_mps2: float = 0.05
     phase_sigma_m: float = 0.003
     phase_sigma_elev_m: float = 0.003
+    phase_sigma_l2_ratio: float = 1.0
     code_sigma_m: float = 0.3
     code_sigma_elev_m: float = 0.3
     elevation_mask_deg: float = 10.0
@@ -81,6 +84,8 @@ class StateModel:
                 raise ValueError(f"model parameter {f.name} must not be negative, got {value}")
         if self.lf_rate_per_s <= 0:
             raise ValueError("model parameter lf_rate_per_s (B) must be positive")
+        if self.phase_sigma_l2_ratio <= 0:
+            raise ValueError("model parameter phase_sigma_l2_ratio must be positive")
         if not 0.0 <= self.elevation_mask_deg < 90.0:
             raise ValueError("model parameter elevation_mask_deg must lie in [0, 90)")
 

@@ -58,8 +58,8 @@ class Tuning:
         alpha_m2ps5: (3,) α per axis E, N, U; lf_rate_per_s: B; lf_sigma_mps2: σ_lf.
         structure: per axis name, (lags_s, Q̂, fitted line or None) of the structure function.
         autocorrelation: (lags_s, R̂, fitted exponential) of GNSS-only minus accelerometer.
-        phase_sigma_m: (a, b) of σ² = a² + b²/sin²(el) per receiver; accel_sigma_mps2: the
-            accelerometers' white noise.
+        phase_sigma_m: (a, b, ρ) of σ² = ρ_f² (a² + b²/sin²(el)) per receiver, ρ_f = 1 on L1 and
+            ρ on L2 (``phase_noise``); accel_sigma_mps2: the accelerometers' white noise.
     """
 
     alpha_m2ps5: tuple
@@ -73,7 +73,8 @@ class Tuning:
     def apply(self, model: StateModel) -> StateModel:
         return model.replace(accel_rw_psd_m2ps5=tuple(self.alpha_m2ps5), lf_rate_per_s=self.lf_rate_per_s,
                              lf_sigma_mps2=self.lf_sigma_mps2, phase_sigma_m=self.phase_sigma_m[0],
-                             phase_sigma_elev_m=self.phase_sigma_m[1], accel_sigma_mps2=self.accel_sigma_mps2)
+                             phase_sigma_elev_m=self.phase_sigma_m[1], phase_sigma_l2_ratio=self.phase_sigma_m[2],
+                             accel_sigma_mps2=self.accel_sigma_mps2)
 
 
 def structure_function(a: np.ndarray, dt_s: float, lags_s) -> tuple[np.ndarray, np.ndarray]:
@@ -187,17 +188,18 @@ def accelerometer_noise(a: np.ndarray) -> float:
     return float(np.sqrt(max(intercept, 0.0) / 2.0))
 
 
-def phase_noise(pre: Preprocessed) -> tuple[float, float]:
-    """(a, b) of one receiver's phase noise σ²(el) = a² + b²/sin²(el), m, from the fixed residuals.
+def phase_noise(pre: Preprocessed) -> tuple[float, float, float]:
+    """(a, b, ρ) of one receiver's phase noise σ²(el) = ρ_f² (a² + b²/sin²(el)), m, from the fixed residuals.
 
-    Each fixed epoch's L1 and L2 single differences (ambiguities removed) are fitted by weighted
-    least squares with the baseline and one τ per frequency; a residual's expectation is
-    E[r²] = σ²(1 - h) with h its leverage, so r²/(1 - h) is regressed on [1, 1/sin²(el)] without
-    negative coefficients, and the weights are renewed from the fit until it settles (a
-    reweighted variance-component estimate). A single difference carries twice one receiver's
-    variance. What the residuals hold beyond thermal noise (multipath, what is left of the
-    atmosphere differently at each satellite) counts as measurement noise; what all satellites
-    share moves the baseline and does not show here.
+    ρ_f is 1 on L1 and ρ on L2 (tracked several dB lower). Each fixed epoch's L1 and L2 single
+    differences (ambiguities removed) are fitted by weighted least squares with the baseline and one
+    τ per frequency; a residual's expectation is E[r²] = σ²(1 - h) with h its leverage, so r²/(1 - h)
+    is regressed on ρ_f² [1, 1/sin²(el)] without negative coefficients, ρ² is the L2 rows' mean
+    r²/(1 - h) over their L1-shaped variance against the L1 rows', and the weights are renewed from
+    the fit until it settles (a reweighted variance-component estimate). A single difference
+    carries twice one receiver's variance. What the residuals hold beyond thermal noise (multipath,
+    what is left of the atmosphere differently at each satellite) counts as measurement noise;
+    what all satellites share moves the baseline and does not show here.
     """
     m = pre.measurements
     keep = (m.fixed & pre.epochs.fixed.to_numpy()[m.epoch.to_numpy()]).to_numpy()
@@ -208,16 +210,22 @@ def phase_noise(pre: Preprocessed) -> tuple[float, float]:
     # linearised at the epoch-wise baseline: y = phase - h(baseline) = los-projected correction + τ
     y, los = residuals_at_epoch_baselines(pre, rows)
     freq = rows.freq.to_numpy()
+    l2 = freq == 2
     inv_sin2 = 1.0 / np.sin(rows.elevation_rad.to_numpy()) ** 2
     design = np.column_stack([np.ones_like(inv_sin2), inv_sin2])
     var = rows.sigma_m.to_numpy() ** 2
+    ratio2 = 1.0
     for _ in range(PHASE_NOISE_ITERATIONS):
         residual, h = _epoch_fit_residuals(y, los, freq, var, epoch)
         r2 = residual**2 / np.maximum(1.0 - h, 1e-6)
+        scale = np.where(l2, ratio2, 1.0)
         sw = 1.0 / var  # relative weights: the squared residual's spread grows with its variance
-        (c0, c1), _ = optimize.nnls(design * sw[:, None], r2 * sw)
-        var = np.maximum(design @ (c0, c1), 1e-12)
-    return float(np.sqrt(c0 / 2.0)), float(np.sqrt(c1 / 2.0))
+        (c0, c1), _ = optimize.nnls(design * (scale * sw)[:, None], r2 * sw)
+        shape = np.maximum(design @ (c0, c1), 1e-12)
+        if l2.any() and (~l2).any():
+            ratio2 = float(np.mean(r2[l2] / shape[l2]) / np.mean(r2[~l2] / shape[~l2]))
+        var = shape * np.where(l2, ratio2, 1.0)
+    return float(np.sqrt(c0 / 2.0)), float(np.sqrt(c1 / 2.0)), float(np.sqrt(ratio2))
 
 
 def savgol_on_grid(t_s: np.ndarray, x: np.ndarray, window_s: float, deriv: int):

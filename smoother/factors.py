@@ -16,6 +16,7 @@ Following gtsam's CustomFactor examples, the measurement is bound with ``functoo
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from functools import partial
 
@@ -34,19 +35,21 @@ class PhaseMeasurement:
         sat_ref_enu_m, sat_rov_enu_m: (m, 3) satellite positions for each receiver (ENU, m).
         z_m: (m,) corrected single differences (ambiguities, Δl and satellite clocks removed).
         reference: index of the double differences' reference satellite (None: highest).
+        freq: (m,) each row's frequency, 1 or 2, for its noise (None: all L1).
     """
 
     sat_ref_enu_m: np.ndarray
     sat_rov_enu_m: np.ndarray
     z_m: np.ndarray
     reference: int | None = None
+    freq: np.ndarray | None = None
 
 
 def _dd_error(model: StateModel, measurement: PhaseMeasurement, this: gtsam.CustomFactor, values: gtsam.Values,
               jacobians: list | None) -> np.ndarray:
     x = values.atVector(this.keys()[0])
     lin = double_difference(model, x, measurement.sat_ref_enu_m, measurement.sat_rov_enu_m,
-                            reference=measurement.reference)
+                            reference=measurement.reference, freq=measurement.freq)
     if jacobians is not None:
         jacobians[0] = lin.H
     return lin.prediction - lin.D @ measurement.z_m  # h(x) - z
@@ -55,7 +58,7 @@ def _dd_error(model: StateModel, measurement: PhaseMeasurement, this: gtsam.Cust
 def _sd_error(model: StateModel, measurement: PhaseMeasurement, this: gtsam.CustomFactor, values: gtsam.Values,
               jacobians: list | None) -> np.ndarray:
     x = values.atVector(this.keys()[0])
-    lin = single_difference(model, x, measurement.sat_ref_enu_m, measurement.sat_rov_enu_m)
+    lin = single_difference(model, x, measurement.sat_ref_enu_m, measurement.sat_rov_enu_m, freq=measurement.freq)
     if jacobians is not None:
         jacobians[0] = lin.H
     return lin.prediction - measurement.z_m
@@ -72,9 +75,9 @@ def double_difference_factor(key: int, model: StateModel, measurement: PhaseMeas
     reference = measurement.reference
     if reference is None:
         reference = double_difference(model, x_lin, measurement.sat_ref_enu_m, measurement.sat_rov_enu_m).reference
-        measurement = PhaseMeasurement(measurement.sat_ref_enu_m, measurement.sat_rov_enu_m, measurement.z_m,
-                                       reference)
-    R = double_difference(model, x_lin, measurement.sat_ref_enu_m, measurement.sat_rov_enu_m, reference=reference).R
+        measurement = dataclasses.replace(measurement, reference=reference)
+    R = double_difference(model, x_lin, measurement.sat_ref_enu_m, measurement.sat_rov_enu_m, reference=reference,
+                          freq=measurement.freq).R
     noise = _noise(gtsam.noiseModel.Gaussian.Covariance(R), robust_k)
     return gtsam.CustomFactor(noise, [key], partial(_dd_error, model, measurement))
 
@@ -82,7 +85,7 @@ def double_difference_factor(key: int, model: StateModel, measurement: PhaseMeas
 def single_difference_factor(key: int, model: StateModel, measurement: PhaseMeasurement,
                              x_lin: np.ndarray, robust_k: float | None = None) -> gtsam.CustomFactor:
     """The epoch's single differences (τ kept in the state) as one factor with diagonal R."""
-    R = single_difference(model, x_lin, measurement.sat_ref_enu_m, measurement.sat_rov_enu_m).R
+    R = single_difference(model, x_lin, measurement.sat_ref_enu_m, measurement.sat_rov_enu_m, freq=measurement.freq).R
     noise = _noise(gtsam.noiseModel.Diagonal.Variances(np.diag(R)), robust_k)
     return gtsam.CustomFactor(noise, [key], partial(_sd_error, model, measurement))
 

@@ -103,7 +103,7 @@ def build_event_graph(model: StateModel, inputs: FilterInputs, initial_states: n
             n_out += 1
         else:
             epoch = inputs.gnss[index]
-            measurement = PhaseMeasurement(epoch.sat_ref_enu_m, epoch.sat_rov_enu_m, epoch.z_m)
+            measurement = PhaseMeasurement(epoch.sat_ref_enu_m, epoch.sat_rov_enu_m, epoch.z_m, freq=epoch.freq)
             make = single_difference_factor if differences == "single" else double_difference_factor
             graph.add(make(X(k), model, measurement, np.asarray(x_init, float), robust_k))
             if gnss_only:

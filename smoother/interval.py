@@ -115,7 +115,7 @@ def build_interval_graph(model: StateModel, inputs: FilterInputs, anchor_initial
             graph.add(_container(_accel(model, A(j), inputs.accel_enu_mps2[layout.anchor_sample[j]]), [A(j)]))
         epoch = gnss_of.get(float(t))
         if epoch is not None:
-            phases = PhaseMeasurement(epoch.sat_ref_enu_m, epoch.sat_rov_enu_m, epoch.z_m)
+            phases = PhaseMeasurement(epoch.sat_ref_enu_m, epoch.sat_rov_enu_m, epoch.z_m, freq=epoch.freq)
             graph.add(make(A(j), model, phases, x_init[j]))
         if j == 0:
             continue

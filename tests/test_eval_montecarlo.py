@@ -39,14 +39,15 @@ ESTIMATORS = ("filter", "batch")
 # paper runs with the model tuned once on a calibration drive (paper seed 100, 900 s), as a user would
 PAPER_MODEL = Path(mc.__file__).with_name("models") / "paper.toml"
 PAPER_XFAIL = pytest.mark.xfail(strict=True, reason=(
-    "paper, 20 × 20 s, model calibrated on paper seed 100 with the accelerometer restored and the "
-    "ionosphere fitted with the code prior (measured 2026-12-13): horizontal position and speed are "
-    "inside the band for both (filter e/n 0.959/0.956, speed 0.960; batch 0.960/0.955, 0.958; NEES "
-    "position 2.71 [2.87, 3.13] and 2.78 [2.55, 3.48]), the velocity is not: ve/vn 0.982/0.985 and "
-    "0.978/0.979, vu 0.996 and 0.997, NEES velocity 1.83 [2.86, 3.15] and 1.93 [2.71, 3.30]. The vertical "
-    "has no accelerometer, and a random-walk acceleration on a smooth road profile makes σ(v_u) too large "
-    "(60 s runs: vu coverage 0.996 smoothed, 0.899 filtered); half of each 20 s run stands still, where the "
-    "horizontal velocity's σ from the Gauss-Markov a_lf is more than its error"))
+    "paper, 20 × 20 s, model calibrated on paper seed 100 with the accelerometer restored, the "
+    "ionosphere fitted with the code prior and L2's phase noise apart from L1's (measured 2026-12-14): "
+    "horizontal position and speed are inside the band for both (filter e/n 0.959/0.959, speed 0.964; "
+    "batch 0.964/0.941, 0.948; NEES position 2.72 [2.89, 3.11] and 2.89 [2.70, 3.32]), the velocity is "
+    "not: ve/vn 0.981/0.986 and 0.976/0.967, vu 0.997 and 0.996, NEES velocity 1.83 [2.88, 3.12] and "
+    "2.06 [2.84, 3.16]. The vertical has no accelerometer, and a random-walk acceleration on a smooth road "
+    "profile makes σ(v_u) too large (60 s runs: vu coverage 0.996 smoothed, 0.899 filtered); half of each "
+    "20 s run stands still, where the horizontal velocity's σ from the Gauss-Markov a_lf is more than "
+    "its error"))
 
 
 def _result_text(out, seed):

@@ -115,10 +115,12 @@ def test_rts_equals_the_dense_solve(short_drive, start_s, stop_s, factor):
     np.testing.assert_array_equal(xs[-1], result.x[-1])  # the last smoothed state is the filtered one
 
 
-def test_fast_filter_equals_the_plain_one(short_drive):
+@pytest.mark.parametrize("l2_ratio", [1.0, 2.5], ids=["L2-as-L1", "L2-noisier"])
+def test_fast_filter_equals_the_plain_one(short_drive, l2_ratio):
     run, pre, inputs, folder = short_drive
-    plain = forward_filter(run.model, inputs)
-    fast = forward_filter_fast(run.model, inputs)
+    model = run.model.replace(phase_sigma_l2_ratio=l2_ratio)
+    plain = forward_filter(model, inputs)
+    fast = forward_filter_fast(model, inputs)
     np.testing.assert_allclose(fast.x[:, :3], plain.x[:, :3], atol=ATOL_FAST_POS_M)
     scale = np.sqrt(np.einsum("nii->ni", plain.P))
     # covariances compared relative to σ_i σ_j: near-zero cross terms carry no relative precision

@@ -104,6 +104,28 @@ def test_elevation_weighting():
         meas.undifferenced_variance_m2(model, 1.0, kind="doppler")
 
 
+def test_l2_phase_rows_take_the_ratio_squared_in_single_and_double_differences():
+    """An L2 row's phase variance is ρ² times an L1 row's at the same elevation; code is not scaled;
+    the double differences' D R Dᵀ follows from the scaled R."""
+    rng = np.random.default_rng(5)
+    model = StateModel(phase_sigma_l2_ratio=2.5)
+    x = state(rng)
+    sats = satellites_enu(rng, 5)
+    freq = np.array([1, 2, 1, 2, 2])
+    el = np.radians([80.0, 80.0, 20.0, 20.0, 45.0])
+    np.testing.assert_allclose(meas.undifferenced_variance_m2(model, el, freq=freq),
+                               meas.undifferenced_variance_m2(model, el) * np.where(freq == 2, 6.25, 1.0), rtol=1e-15)
+    np.testing.assert_array_equal(meas.undifferenced_variance_m2(model, el, "code", freq),
+                                  meas.undifferenced_variance_m2(model, el, "code"))
+    sd = meas.single_difference(model, x, sats, sats, freq=freq)
+    plain = meas.single_difference(model, x, sats, sats)
+    np.testing.assert_allclose(np.diag(sd.R), np.diag(plain.R) * np.where(freq == 2, 6.25, 1.0), rtol=1e-15)
+    dd = meas.double_difference(model, x, sats, sats, freq=freq)
+    np.testing.assert_allclose(dd.R, dd.D @ sd.R @ dd.D.T, rtol=1e-15)
+    with pytest.raises(ValueError, match="phase_sigma_l2_ratio"):
+        StateModel(phase_sigma_l2_ratio=0.0)
+
+
 def test_accelerometer_model_eq_15():
     rng = np.random.default_rng(11)
     x = state(rng)

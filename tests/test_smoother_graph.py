@@ -16,10 +16,11 @@ ATOL_MEAN_M = 1e-6  # batch (iterated to convergence) vs RTS (the EKF's linearis
 RTOL_COV = 1e-6
 
 
-@pytest.fixture(scope="module")
-def window(short_drive):  # noqa: F811
+@pytest.fixture(scope="module", params=[1.0, 2.5], ids=["L2-as-L1", "L2-noisier"])
+def window(request, short_drive):  # noqa: F811
+    """4 s at 20 Hz accelerometer and 5 Hz GNSS; L2's phase as noisy as L1's, or 2.5 times."""
     run, pre, inputs, folder = short_drive
-    return run.model, _decimated(_window(inputs, 5.0, 9.0), 50)  # 20 Hz accelerometer, 5 Hz GNSS, 4 s
+    return run.model.replace(phase_sigma_l2_ratio=request.param), _decimated(_window(inputs, 5.0, 9.0), 50)
 
 
 def test_batch_equals_rts_and_marginals_equal_rts_covariances(window):

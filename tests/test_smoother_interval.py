@@ -20,7 +20,8 @@ ATOL_MEAN_M = 1e-6
 RTOL_COV = 1e-6
 # accelerometer at 20 Hz for 2 s, and at the full 1 kHz for 0.3 s; then 20 Hz with one interval of
 # GNSS epochs given its own a_lf σ (a bridged road grade: inputs.interval_lf_parameters), σ_b as large as
-# the model's σ_lf: the compiled path with the interval's own (σ, B) ignored is 7.4e-5 m off (measured)
+# the model's σ_lf: the compiled path with the interval's own (σ, B) ignored is 7.4e-5 m off (measured);
+# that case also weights L2 rows 2.5² lower (phase_sigma_l2_ratio)
 CASES = [(50, 7.0, 0.0), (1, 5.3, 0.0), (50, 7.0, 0.5)]
 ELIMINATIONS = ["compiled", "gtsam"]
 
@@ -38,6 +39,8 @@ def plain(request, short_drive):  # noqa: F811
         sigma[3], rate[3] = bridge_sigma_mps2, 0.7
         window = dataclasses.replace(window, bridge_lf_sigma_mps2=sigma, bridge_lf_rate_per_s=rate)
     model = run.model
+    if bridge_sigma_mps2 > 0:  # and L2's phase noisier than L1's: each row's frequency reaches every factor
+        model = model.replace(phase_sigma_l2_ratio=2.5)
     forward = forward_filter(model, window, keep_steps=True)
     xs, _ = rts_smooth(forward, every_step=True)
     graph = build_event_graph(model, window, initial_states=xs)

@@ -11,7 +11,7 @@ from phasefusion.sim.scenarios import MODEL_SCENARIO_PARAMETERS
 from phasefusion.tuning import (accelerometer_noise, autocorrelation, fit_gauss_markov, fit_random_walk,
                                 identify_run, phase_noise, structure_function)
 
-from .simruns import simulated
+from .simruns import paper_clean, simulated  # noqa: F401  (fixture)
 
 RTOL_ALPHA_SYNTHETIC = 0.05
 RTOL_B_SYNTHETIC = 0.10
@@ -19,6 +19,7 @@ RTOL_ALPHA = 0.20  # the issue's bound, on the median over seeds
 RTOL_TIME_CONSTANT = 0.30
 RTOL_AGAINST_REALISATION = 0.15  # tune's time constant vs the same fit on the true a_lf
 RTOL_NOISE = 0.02  # 60 000 samples: the variance's own scatter is 0.6 %
+RTOL_L2_RATIO = 0.05  # 60 s at 5 Hz of thermal noise (measured 2.54; 2.47-2.57 on three other drives)
 RTOL_PHASE_NOISE = 0.05  # 30 s of 20 Hz residuals; measured within 2.2 % on seeds 800-802
 
 
@@ -91,11 +92,26 @@ def test_tune_command_writes_a_model_the_filter_takes(tmp_path_factory, tmp_path
 def test_phase_noise_from_the_residuals_recovers_the_simulated_elevation_model(tmp_path_factory):
     result, meta, folder = simulated(tmp_path_factory, "model", 800)
     pre = preprocess(load_run(result.run_toml), PreprocessOptions(troposphere="none"))
-    a, b = phase_noise(pre)
-    # the model scenario's phases carry exactly the model's σ² = a² + b²/sin²(el) per receiver
+    a, b, ratio = phase_noise(pre)
+    # the model scenario's phases carry exactly the model's σ² = a² + b²/sin²(el) per receiver, on
+    # L1 and L2 alike
     model = load_run(result.run_toml).model
     assert a == pytest.approx(model.phase_sigma_m, rel=RTOL_PHASE_NOISE)
     assert b == pytest.approx(model.phase_sigma_elev_m, rel=RTOL_PHASE_NOISE)
+    assert ratio == pytest.approx(1.0, rel=RTOL_PHASE_NOISE)
+
+
+def test_phase_noise_finds_l2_tracked_six_decibels_below_l1(paper_clean):
+    """Thermal phase noise λ/2π √(B/CN0) with L2 6 dB below L1: L2's σ is λ2/λ1 · 10^(6/20) = 2.56
+    times L1's at every elevation (what a semi-codeless receiver shows), and tune finds it."""
+    from phasefusion.constants import GPS_WAVELENGTHS
+
+    result, meta, folder = paper_clean
+    pre = preprocess(load_run(result.run_toml))
+    _, _, ratio = phase_noise(pre)
+    loss = meta["gnss_noise"]["cn0_l2_loss_dbhz"]
+    expected = GPS_WAVELENGTHS[1] / GPS_WAVELENGTHS[0] * 10.0 ** (loss / 20.0)
+    assert ratio == pytest.approx(expected, rel=RTOL_L2_RATIO)
 
 
 def test_accelerometer_noise_is_the_structure_functions_intercept():
