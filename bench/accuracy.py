@@ -3,7 +3,11 @@
 Run by hand: ``python bench/accuracy.py [--scenarios paper city ...] [--seeds 1 2 3] [--duration S]
 [--tune] [--no-smoother]``. Prints per scenario, seed and estimator: horizontal position RMS, speed
 RMS, k=2 coverage of e, n, speed, and the speed's expanded uncertainty U95 (k=2, median over the
-run) next to the paper's ±0.2 km/h; and whether the smoother's U95 is below the filter's.
+run) next to the paper's ±0.2 km/h; and whether the smoother's U95 is below the filter's. Each
+coverage comes with the band an honest estimator's would fall in on that run (``eval.metrics.
+coverage_band``: a smoother's position error stays put for seconds, so a 300 s run holds a few dozen
+independent samples of it); at the end, per scenario and estimator, the coverage pooled over the
+seeds (samples weighted alike) with the band of the pooled n_eff.
 """
 
 import argparse
@@ -17,7 +21,7 @@ sys.path = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).re
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
-from eval.metrics import against_truth  # noqa: E402
+from eval.metrics import against_truth, coverage_band  # noqa: E402
 from kalman_baseline.solve import filter_run  # noqa: E402
 from phasefusion.gnss.preprocess import preprocess  # noqa: E402
 from phasefusion.run import load_run  # noqa: E402
@@ -35,7 +39,14 @@ def evaluate(solution: pd.DataFrame, truth: pd.DataFrame, settle_s: float = 0.0)
         "speed_rms_kmh": c["speed_kmh"]["rms"],
         "coverage_e": c["e_m"]["coverage_k2"], "coverage_n": c["n_m"]["coverage_k2"],
         "coverage_speed": c["speed_kmh"]["coverage_k2"], "u95_speed_kmh": metrics["u95_speed_kmh"],
+        "samples": metrics["samples"],
+        **{f"n_eff_{k}": c[col]["coverage_k2_n_eff"] for k, col in (("e", "e_m"), ("n", "n_m"), ("speed", "speed_kmh"))},
     }
+
+
+def _with_band(coverage: float, n_eff: float) -> str:
+    low, high = coverage_band(n_eff)
+    return f"{coverage:.3f} [{low:.2f}, {high:.2f}]"
 
 
 def main():
@@ -48,9 +59,19 @@ def main():
     parser.add_argument("--settle", type=float, default=0.0, metavar="S",
                         help="leave the first S seconds out of the figures (the vague prior converging) [0]")
     args = parser.parse_args()
+    pooled = {}
     for scenario in args.scenarios:
         for seed in args.seeds:
-            _one(scenario, seed, args)
+            for name, figures in _one(scenario, seed, args).items():
+                pooled.setdefault((scenario, name), []).append(figures)
+    print("pooled over seeds " + " ".join(map(str, args.seeds)) + ": k=2 coverage [band of an honest estimator]")
+    for (scenario, name), runs in pooled.items():
+        weights = np.array([f["samples"] for f in runs], float)
+        parts = []
+        for k in ("e", "n", "speed"):
+            coverage = float(np.average([f[f"coverage_{k}"] for f in runs], weights=weights))
+            parts.append(f"{k} {_with_band(coverage, sum(f[f'n_eff_{k}'] for f in runs))}")
+        print(f"{scenario} {name:<6}: " + ", ".join(parts), flush=True)
 
 
 def _one(scenario, seed, args):
@@ -67,17 +88,21 @@ def _one(scenario, seed, args):
                      "RTS": filter_run(run, model, smooth_rts=True, pre=pre).solution}
         if not args.no_smoother:
             solutions["batch"] = smooth_run(run, model, pre=pre).solution
-        u95 = {}
+        u95, per_estimator = {}, {}
         for name, solution in solutions.items():
             figures = evaluate(solution, truth, args.settle)
             u95[name] = figures["u95_speed_kmh"]
-            print(f"{scenario} seed {seed} {name:<6}: horizontal RMS {1e3 * figures['horizontal_rms_m']:.1f} mm, "
-                  f"speed RMS {figures['speed_rms_kmh']:.3f} km/h, k=2 coverage e {figures['coverage_e']:.3f} "
-                  f"n {figures['coverage_n']:.3f} speed {figures['coverage_speed']:.3f}, "
-                  f"U95(speed) {figures['u95_speed_kmh']:.3f} km/h (paper ±0.2)", flush=True)
+            print(f"{scenario} seed {seed} {name:<6}: horizontal RMS {1e3 * figures['horizontal_rms_m']:.2f} mm, "
+                  f"speed RMS {figures['speed_rms_kmh']:.4f} km/h, k=2 coverage "
+                  f"e {_with_band(figures['coverage_e'], figures['n_eff_e'])} "
+                  f"n {_with_band(figures['coverage_n'], figures['n_eff_n'])} "
+                  f"speed {_with_band(figures['coverage_speed'], figures['n_eff_speed'])}, "
+                  f"U95(speed) {figures['u95_speed_kmh']:.4f} km/h (paper ±0.2)", flush=True)
+            per_estimator[name] = figures
         if "batch" in u95:
-            print(f"{scenario} seed {seed}: smoother U95 {u95['batch']:.3f} < filter U95 {u95['filter']:.3f} km/h: "
+            print(f"{scenario} seed {seed}: smoother U95 {u95['batch']:.4f} < filter U95 {u95['filter']:.4f} km/h: "
                   f"{u95['batch'] < u95['filter']}", flush=True)
+    return per_estimator
 
 if __name__ == "__main__":
     main()

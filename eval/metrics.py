@@ -21,6 +21,13 @@ is estimated from the data with Sokal's automatic window (the sum of the autocor
 first lag W ≥ ``SOKAL_WINDOW_C`` · τ(W)). The two-sided 95 % band of the mean is then
 ``m · χ²_{0.025, 0.975}(m n_eff) / (m n_eff)``, reported with its ``dof = m n_eff``. A drive shorter
 than a few correlation times gives an n_eff of a few, and a correspondingly wide band.
+
+Coverage. The k=2 coverage of one run is the mean of the indicator |e| ≤ 2σ, as correlated in time
+as the errors: a smoother's position error stays put for many seconds (τ_int 18 s on a 300 s
+`outage` drive: n_eff 16). Its band is where an honest estimator's coverage falls with 95 %
+probability, P(|z| ≤ 2) = 0.9545 ± 1.96 √(p(1 - p) / n_eff), n_eff from the indicator's own τ_int;
+where it changes too seldom to show its correlation (a run inside ±2σ throughout), from that of
+z = e/σ, which is more correlated than the indicator: the band then errs wide.
 """
 
 from __future__ import annotations
@@ -38,6 +45,9 @@ BLOCKS = {"position": ("e_m", "n_m", "u_m"), "velocity": ("ve_mps", "vn_mps", "v
 COVERAGE_FACTOR = 2.0  # k = 2: the expanded uncertainty of the paper (±0.2 km/h at k = 2)
 BAND_PROBABILITY = 0.95  # two-sided χ² band of the NEES mean
 SOKAL_WINDOW_C = 5.0  # Sokal's window constant for the integrated autocorrelation time
+MAX_CORRELATION_SAMPLES = 100_000  # longer series are thinned for τ_int (0.24 s per 900 000-sample FFT)
+MIN_INDICATOR_CHANGES = 20  # crossings of ±2σ below which the indicator's τ_int is not trusted
+HONEST_COVERAGE = float(stats.norm.cdf(COVERAGE_FACTOR) - stats.norm.cdf(-COVERAGE_FACTOR))  # 0.9545
 TIME_TOLERANCE_S = 1e-6  # a solution time this close to the truth's ends counts as inside (1 µs ≪ 1 ms)
 SD_PERCENTILE = 95.0
 
@@ -123,7 +133,7 @@ def against_truth(solution: pd.DataFrame, truth: pd.DataFrame, *, source=None) -
 
     Returns:
         {"columns": {col: {"rms", "max" (of |e|), "bias" (mean e), "coverage_k2" (share of
-        |e| ≤ 2σ), "median_sd"}}, "nees": {"position"|"velocity": {"mean", "lower", "upper", "dof",
+        |e| ≤ 2σ), "coverage_k2_n_eff" and "coverage_k2_band" (``coverage_band``), "median_sd"}}, "nees": {"position"|"velocity": {"mean", "lower", "upper", "dof",
         "dim", "n_eff", "correlation_time_s"}}, "u95_speed_kmh": median 2σ of speed, "samples": n}.
 
     Raises:
@@ -137,17 +147,43 @@ def against_truth(solution: pd.DataFrame, truth: pd.DataFrame, *, source=None) -
         e = solution[name].to_numpy(float) - expected[name].to_numpy()
         sd = solution[f"sd_{name}"].to_numpy(float)
         errors[name], sds[name] = e, sd
+        inside = np.abs(e) <= COVERAGE_FACTOR * sd
+        n_eff = _coverage_samples(e, sd, inside)
         columns[name] = {
             "rms": float(np.sqrt(np.mean(e**2))),
             "max": float(np.max(np.abs(e))),
             "bias": float(np.mean(e)),
-            "coverage_k2": float(np.mean(np.abs(e) <= COVERAGE_FACTOR * sd)),
+            "coverage_k2": float(np.mean(inside)),
+            "coverage_k2_n_eff": n_eff,
+            "coverage_k2_band": list(coverage_band(n_eff)),
             "median_sd": float(np.median(sd)),
         }
     nees = {block: _nees_block(np.column_stack([errors[c] for c in cols]), np.column_stack([sds[c] for c in cols]),
                                step_s, source)
             for block, cols in BLOCKS.items()}
     return {"columns": columns, "nees": nees, "u95_speed_kmh": u95_speed_kmh(solution), "samples": int(t.size)}
+
+
+def effective_samples(x: np.ndarray, most: int = MAX_CORRELATION_SAMPLES) -> float:
+    """n / τ_int of a series, from every k-th sample when it is longer than ``most`` (at 1 kHz an
+    error is correlated over far more than k ms; where it is not, n_eff comes out low, not high)."""
+    step = max(1, int(np.ceil(x.size / most)))
+    thinned = x[::step]
+    return float(thinned.size / integrated_autocorrelation_time(thinned))
+
+
+def _coverage_samples(e: np.ndarray, sd: np.ndarray, inside: np.ndarray) -> float:
+    """n_eff of a run's coverage (the module's Coverage)."""
+    if np.count_nonzero(np.diff(inside.astype(np.int8))) >= MIN_INDICATOR_CHANGES:
+        return effective_samples(inside.astype(float))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return effective_samples(np.nan_to_num(e / sd))
+
+
+def coverage_band(n_eff: float, probability: float = BAND_PROBABILITY) -> tuple[float, float]:
+    """Where an honest estimator's k=2 coverage falls over n_eff independent samples (two-sided, normal)."""
+    half = stats.norm.ppf(0.5 + probability / 2.0) * np.sqrt(HONEST_COVERAGE * (1.0 - HONEST_COVERAGE) / max(n_eff, 1.0))
+    return float(max(HONEST_COVERAGE - half, 0.0)), float(min(HONEST_COVERAGE + half, 1.0))
 
 
 def u95_speed_kmh(solution: pd.DataFrame) -> float:

@@ -80,15 +80,22 @@ def _u95_section(estimators: dict) -> str:
             + _table("u95", ["estimator", "U95 speed (km/h)", "the paper (km/h)"], rows))
 
 
-def _coverage_class(value: float) -> str:
-    low, high = COVERAGE_MARK
+def _coverage_class(value: float, band=None) -> str:
+    """"low", "ok" or "high" against the band an honest estimator's coverage falls in on this run
+    (``eval.metrics.coverage_band``), or COVERAGE_MARK where the figures carry none."""
+    low, high = COVERAGE_MARK if band is None else band
     return "low" if value < low else "high" if value > high else "ok"
+
+
+def _coverage_cell(figures: dict):
+    value, band = figures["coverage_k2"], figures.get("coverage_k2_band")
+    text = f"{100 * value:.1f} %" + ("" if band is None else f" [{100 * band[0]:.0f}–{100 * band[1]:.0f}]")
+    return text, _coverage_class(value, band)
 
 
 def _truth_sections(estimators: dict) -> str:
     names = list(estimators)
-    coverage = [[(UNITS[c][0], "name")] + [(f"{100 * estimators[n]['columns'][c]['coverage_k2']:.1f} %",
-                                            _coverage_class(estimators[n]["columns"][c]["coverage_k2"])) for n in names]
+    coverage = [[(UNITS[c][0], "name")] + [_coverage_cell(estimators[n]["columns"][c]) for n in names]
                 for c in QUANTITY_COLUMNS]
     errors = []
     for c in QUANTITY_COLUMNS:
@@ -108,8 +115,9 @@ def _truth_sections(estimators: dict) -> str:
     return (
         "<h2>k = 2 coverage against the truth</h2>\n"
         f'<p class="note">Share of samples with |error| ≤ 2σ; {100 * COVERAGE_EXPECTED:.2f} % for Gaussian errors of '
-        f"the stated σ. Red below {100 * COVERAGE_MARK[0]:.0f} % (σ too small), yellow above "
-        f"{100 * COVERAGE_MARK[1]:.0f} % (σ too large).</p>\n"
+        f"the stated σ. In brackets, where an honest estimator's share falls on this run with 95 % "
+        f"probability: errors persist for seconds, so a run holds fewer independent samples than it has "
+        f"rows. Red below that band (σ too small), yellow above it (σ too large).</p>\n"
         + _table("coverage", ["quantity"] + names, coverage)
         + "<h2>Errors against the truth</h2>\n"
         + _table("rms", ["quantity", "estimator", "RMS", "max |error|", "bias", "median σ"], errors)

@@ -20,6 +20,7 @@ ATOL_INTERP_M = 1e-9  # linear truth interpolated to shifted times: exact up to 
 RTOL_TAU = 0.2  # Sokal's estimate of τ_int over 200 000 samples: a few per cent of standard error, bias included
 TAU_SAMPLES = 100.0  # correlation time of the synthetic errors, in samples (0.1 s at 1 kHz)
 N_REPLICAS = 200  # replications for the band's own coverage
+Z_95 = 1.959963984540054  # two-sided 95 % of the normal
 REPLICA_SAMPLES = 5_000
 
 
@@ -145,6 +146,28 @@ def test_nees_band_holds_its_probability_on_correlated_errors():
     tolerance = Z_BINOMIAL * np.sqrt(0.95 * 0.05 / N_REPLICAS)  # binomial share of N_REPLICAS
     assert abs(share - 0.95) < tolerance, share
     assert naive_inside / N_REPLICAS < 0.95 - tolerance, naive_inside  # so the correlation matters
+
+
+def test_coverage_band_holds_its_probability_on_correlated_errors():
+    """Honest AR(1) errors: each run's k=2 coverage falls inside its own band (from the indicator's
+    n_eff) ≈ 95 % of the time (measured 0.92), where the binomial band of independent samples holds
+    far less often (0.43)."""
+    rng = np.random.default_rng(6)
+    truth = _truth(n=REPLICA_SAMPLES)
+    sd = np.ones(len(QUANTITY_COLUMNS))
+    inside = naive_inside = runs = 0
+    naive = Z_95 * np.sqrt(P_K2 * (1 - P_K2) / REPLICA_SAMPLES)
+    for _ in range(N_REPLICAS // 4):  # four columns a replication: 200 runs
+        error = _ar1(rng, (REPLICA_SAMPLES, sd.size), 20.0)
+        columns = against_truth(_solution(truth, error, sd), truth)["columns"]
+        for c in QUANTITY_COLUMNS[:4]:
+            low, high = columns[c]["coverage_k2_band"]
+            inside += low <= columns[c]["coverage_k2"] <= high
+            naive_inside += abs(columns[c]["coverage_k2"] - P_K2) <= naive
+            runs += 1
+    tolerance = Z_BINOMIAL * np.sqrt(0.95 * 0.05 / runs)
+    assert abs(inside / runs - 0.95) < tolerance, inside / runs
+    assert naive_inside / runs < 0.95 - tolerance, naive_inside / runs
 
 
 def test_without_truth_differences_sigma_and_status():

@@ -171,8 +171,13 @@ def test_the_rendered_dom_has_the_coverage_table_of_metrics_json(rendered):
     header, *rows = dom.tables["coverage"]
     assert header == ["quantity", *names]
     assert len(rows) == len(columns)  # one row per column, one cell per estimator in it
-    for row, c in zip(rows, columns):
-        assert row == [UNITS[c][0], *(f"{100 * estimators[n]['columns'][c]['coverage_k2']:.1f} %" for n in names)]
+    for row, c in zip(rows, columns):  # each share with the band an honest estimator's falls in on this run
+        cells = []
+        for n in names:
+            figures = estimators[n]["columns"][c]
+            low, high = figures["coverage_k2_band"]
+            cells.append(f"{100 * figures['coverage_k2']:.1f} % [{100 * low:.0f}–{100 * high:.0f}]")
+        assert row == [UNITS[c][0], *cells]
 
 
 def test_every_image_is_a_png_data_uri_that_decodes_at_its_header_size(rendered):
