@@ -141,8 +141,9 @@ def test_report_has_the_coverage_table_and_every_figure_embedded_as_png(compared
     header, *rows = page.tables["coverage"]
     assert header == ["quantity", *ESTIMATORS] and len(rows) == len(COLUMNS)
     east = rows[0]
-    assert east == ["east"] + [f"{100 * metrics['estimators'][n]['columns']['e_m']['coverage_k2']:.1f} %"
-                               for n in ESTIMATORS]
+    figures = [metrics["estimators"][n]["columns"]["e_m"] for n in ESTIMATORS]
+    assert east == ["east"] + [f"{100 * f['coverage_k2']:.1f} % [{100 * f['coverage_k2_band'][0]:.0f}–"
+                               f"{100 * f['coverage_k2_band'][1]:.0f}]" for f in figures]
     assert {"rms", "nees", "u95", "differences"} <= set(page.tables)
     assert len(page.images) == len(FIGURES)
     prefix = "data:image/png;base64,"
