@@ -7,7 +7,7 @@ run) next to the paper's ±0.2 km/h; and whether the smoother's U95 is below the
 coverage comes with the band an honest estimator's would fall in on that run (``eval.metrics.
 coverage_band``: a smoother's position error stays put for seconds, so a 300 s run holds a few dozen
 independent samples of it); at the end, per scenario and estimator, the coverage pooled over the
-seeds (samples weighted alike) with the band of the pooled n_eff.
+seeds (samples weighted alike) with the band of its n_eff, N² / Σ nᵢ²/n_effᵢ.
 """
 
 import argparse
@@ -70,7 +70,9 @@ def main():
         parts = []
         for k in ("e", "n", "speed"):
             coverage = float(np.average([f[f"coverage_{k}"] for f in runs], weights=weights))
-            parts.append(f"{k} {_with_band(coverage, sum(f[f'n_eff_{k}'] for f in runs))}")
+            # the samples-weighted mean's variance p(1-p) Σ nᵢ²/n_effᵢ / N²: its n_eff is N² / Σ nᵢ²/n_effᵢ
+            n_eff = weights.sum() ** 2 / sum(w**2 / f[f"n_eff_{k}"] for w, f in zip(weights, runs))
+            parts.append(f"{k} {_with_band(coverage, n_eff)}")
         print(f"{scenario} {name:<6}: " + ", ".join(parts), flush=True)
 
 

@@ -25,9 +25,10 @@ than a few correlation times gives an n_eff of a few, and a correspondingly wide
 Coverage. The k=2 coverage of one run is the mean of the indicator |e| ≤ 2σ, as correlated in time
 as the errors: a smoother's position error stays put for many seconds (τ_int 18 s on a 300 s
 `outage` drive: n_eff 16). Its band is where an honest estimator's coverage falls with 95 %
-probability, P(|z| ≤ 2) = 0.9545 ± 1.96 √(p(1 - p) / n_eff), n_eff from the indicator's own τ_int;
-where it changes too seldom to show its correlation (a run inside ±2σ throughout), from that of
-z = e/σ, which is more correlated than the indicator: the band then errs wide.
+probability: the binomial quantiles of n_eff draws at P(|z| ≤ 2) = 0.9545, n_eff from the τ_int
+of z = e/σ. The indicator |z| ≤ 2 itself is less correlated than z, but its τ_int, estimated from
+one run, came out low enough that honest AR(1) runs fell outside their band 9-13 % of the time
+(and a run inside ±2σ throughout has no correlation to measure); from z the band errs wide.
 """
 
 from __future__ import annotations
@@ -46,7 +47,6 @@ COVERAGE_FACTOR = 2.0  # k = 2: the expanded uncertainty of the paper (±0.2 km/
 BAND_PROBABILITY = 0.95  # two-sided χ² band of the NEES mean
 SOKAL_WINDOW_C = 5.0  # Sokal's window constant for the integrated autocorrelation time
 MAX_CORRELATION_SAMPLES = 100_000  # longer series are thinned for τ_int (0.24 s per 900 000-sample FFT)
-MIN_INDICATOR_CHANGES = 20  # crossings of ±2σ below which the indicator's τ_int is not trusted
 HONEST_COVERAGE = float(stats.norm.cdf(COVERAGE_FACTOR) - stats.norm.cdf(-COVERAGE_FACTOR))  # 0.9545
 TIME_TOLERANCE_S = 1e-6  # a solution time this close to the truth's ends counts as inside (1 µs ≪ 1 ms)
 SD_PERCENTILE = 95.0
@@ -148,7 +148,7 @@ def against_truth(solution: pd.DataFrame, truth: pd.DataFrame, *, source=None) -
         sd = solution[f"sd_{name}"].to_numpy(float)
         errors[name], sds[name] = e, sd
         inside = np.abs(e) <= COVERAGE_FACTOR * sd
-        n_eff = _coverage_samples(e, sd, inside)
+        n_eff = _coverage_samples(e, sd)
         columns[name] = {
             "rms": float(np.sqrt(np.mean(e**2))),
             "max": float(np.max(np.abs(e))),
@@ -172,18 +172,19 @@ def effective_samples(x: np.ndarray, most: int = MAX_CORRELATION_SAMPLES) -> flo
     return float(thinned.size / integrated_autocorrelation_time(thinned))
 
 
-def _coverage_samples(e: np.ndarray, sd: np.ndarray, inside: np.ndarray) -> float:
-    """n_eff of a run's coverage (the module's Coverage)."""
-    if np.count_nonzero(np.diff(inside.astype(np.int8))) >= MIN_INDICATOR_CHANGES:
-        return effective_samples(inside.astype(float))
+def _coverage_samples(e: np.ndarray, sd: np.ndarray) -> float:
+    """n_eff of a run's coverage (the module's Coverage): from z = e/σ's τ_int."""
     with np.errstate(divide="ignore", invalid="ignore"):
         return effective_samples(np.nan_to_num(e / sd))
 
 
 def coverage_band(n_eff: float, probability: float = BAND_PROBABILITY) -> tuple[float, float]:
-    """Where an honest estimator's k=2 coverage falls over n_eff independent samples (two-sided, normal)."""
-    half = stats.norm.ppf(0.5 + probability / 2.0) * np.sqrt(HONEST_COVERAGE * (1.0 - HONEST_COVERAGE) / max(n_eff, 1.0))
-    return float(max(HONEST_COVERAGE - half, 0.0)), float(min(HONEST_COVERAGE + half, 1.0))
+    """Where an honest estimator's k=2 coverage falls over n_eff independent samples: the binomial's
+    two-sided quantiles (a run of 16 such samples covers all of them with probability 0.47)."""
+    n = max(int(round(n_eff)), 1)
+    tail = (1.0 - probability) / 2.0
+    low, high = stats.binom.ppf([tail, 1.0 - tail], n, HONEST_COVERAGE) / n
+    return float(low), float(high)
 
 
 def u95_speed_kmh(solution: pd.DataFrame) -> float:

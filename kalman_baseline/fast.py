@@ -293,7 +293,8 @@ def _forward(model: StateModel, inputs: FilterInputs, differences: str, covarian
     keep = chunk is not None
     start, stop, gnss = _pieces(boundaries, n, chunk if keep else n)
     # a_lf's σ and B per piece: a piece never crosses an epoch, so it lies in one interval of them
-    piece_interval = np.where(gnss >= 0, gnss, interval_of(inputs, t_acc[start]))
+    piece_interval = gnss.copy()  # pieces of samples alone lie in the interval of their first sample
+    piece_interval[gnss < 0] = interval_of(inputs, t_acc[start[gnss < 0]])
     piece_sigma, piece_rate = (v[piece_interval] for v in interval_lf_parameters(model, inputs))
     c = start.size + 1 if keep else 0
     ck_x, ck_P, ck_t = np.empty((c, 12)), np.empty((c, 12, 12)), np.empty(c)

@@ -127,7 +127,8 @@ def travelled_distance_m(t_s: np.ndarray, r_enu_m: np.ndarray) -> tuple[np.ndarr
 
     The speed is ``smoothed_velocity_enu_mps`` over a second (noise a few mm/s), cut to zero below
     STOPPED_SPEED_MPS so that a stop does not creep; across a gap in the epochs (an outage) the
-    straight line from the last position to the next is what is known.
+    straight line from the last position to the next, or the two ends' mean speed times the gap
+    where that is longer.
     """
     dt = float(np.median(np.diff(t_s))) if t_s.size > 1 else 1.0
     v = smoothed_velocity_enu_mps(t_s, r_enu_m, SPEED_SMOOTHING_S)
@@ -136,7 +137,10 @@ def travelled_distance_m(t_s: np.ndarray, r_enu_m: np.ndarray) -> tuple[np.ndarr
     steps = np.zeros(t_s.size)
     steps[1:] = 0.5 * (speed[1:] + speed[:-1]) * np.diff(t_s)  # trapezoid
     gaps = np.flatnonzero(np.diff(t_s) > 1.5 * dt) + 1
-    steps[gaps] = np.hypot(*(r_enu_m[gaps, :2] - r_enu_m[gaps - 1, :2]).T)  # across a gap: the chord
+    # across a gap: the chord, or the ends' mean speed times the gap where that is longer (a U-turn
+    # or a curved tunnel comes back near where it began)
+    steps[gaps] = np.maximum(np.hypot(*(r_enu_m[gaps, :2] - r_enu_m[gaps - 1, :2]).T),
+                             0.5 * (speed[gaps] + speed[gaps - 1]) * (t_s[gaps] - t_s[gaps - 1]))
     return np.cumsum(steps), speed
 
 
@@ -312,8 +316,11 @@ def _bridge_noise(stretches, length_m: float, duration_s: float, kind: str):
         grade_rms, height_rms, _ = bridge_errors(stretches, length_m, kind)
         rate = 1.0 / duration_s
         velocity_rms = STANDARD_GRAVITY_MPS2 * height_rms / speed_mps
-        unpinned = _integrated_gauss_markov_mean_variance(rate, duration_s)
-        return grade_rms, velocity_rms, rate, velocity_rms / np.sqrt(unpinned)
+        if kind == "hermite":  # as the smoother sees it, pinned at both ends, like the trials below
+            share = float(np.mean(pinned_velocity_error(rate, duration_s / w, w)[1]))
+        else:
+            share = _integrated_gauss_markov_mean_variance(rate, duration_s)
+        return grade_rms, velocity_rms, rate, velocity_rms / np.sqrt(share)
     grade, height = trials
     dt = GRADE_SPACING_M / speed_mps
     rate = 1.0 / (min(_correlation_steps(grade), w) * dt)
@@ -380,7 +387,9 @@ def grade_bridges(t_s: np.ndarray, r_enu_m: np.ndarray, t_first_s: float, t_last
         t_first_s, t_last_s: the first and last accelerometer sample.
     """
     s, speed, s_unique, u_mean, outages, window_m = _road_profile(t_s, r_enu_m)
-    stretches = _grade_stretches(s_unique, u_mean, s[outages], max(window_m, MIN_GRADE_WINDOW_M))
+    if window_m < MIN_GRADE_WINDOW_M:
+        return ()  # no grade was measured anywhere (``road_grade``): none is bridged
+    stretches = _grade_stretches(s_unique, u_mean, s[outages], window_m)
     dt = float(np.median(np.diff(t_s)))
     spans = [(t_s[k], t_s[k + 1], s[k + 1] - s[k], "hermite") for k in outages]
     if t_s[0] - t_first_s > 1.5 * dt:

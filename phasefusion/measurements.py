@@ -91,6 +91,12 @@ def undifferenced_variance_m2(model: StateModel, elevation_rad, kind: str = "pha
     return variance
 
 
+def shared_phase_variance_scale(model: StateModel) -> float:
+    """The scale of one variance shared by a satellite's L1 and L2 phases (the preprocessing weights
+    them alike): their mean, (1 + ρ²) / 2, so that neither is weighted far from its own."""
+    return 0.5 * (1.0 + model.phase_sigma_l2_ratio**2)
+
+
 def phase_variance_scale(model: StateModel, freq) -> np.ndarray:
     """Each phase row's variance over an L1 row's at its elevation: 1 on L1, phase_sigma_l2_ratio² on L2."""
     return np.where(np.asarray(freq) == 2, model.phase_sigma_l2_ratio**2, 1.0)

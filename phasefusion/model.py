@@ -49,7 +49,7 @@ class StateModel:
         phase_sigma_m, phase_sigma_elev_m: undifferenced carrier-phase noise per receiver on L1,
             σ²(el) = a² + b²/sin²(el) with a, b these two (RTKLIB's elevation weighting).
         phase_sigma_l2_ratio: L2's phase σ over L1's at the same elevation (a and b alike): a
-            receiver tracks L2 several dB below L1 (semi-codeless P2), twice the noise on `outage`.
+            receiver tracks L2 several dB below L1 (semi-codeless P2): 2.5 times the σ on the simulator's drives.
         code_sigma_m, code_sigma_elev_m: the same for code (pseudorange).
         elevation_mask_deg: satellites below it are not used.
     Prior of the first state (both estimators start from the same one):

@@ -107,7 +107,8 @@ def build_interval_graph(model: StateModel, inputs: FilterInputs, anchor_initial
         algebra = interval_algebra(model, inputs, layout)
         Aa, Ab, rhs = interval_factors(*algebra.kernel_arguments())
     else:
-        intervals = [_gtsam_interval(model, inputs, layout, j) for j in range(anchors.size - 1)]
+        models = interval_models(model, inputs)
+        intervals = [_gtsam_interval(model, inputs, layout, j, models) for j in range(anchors.size - 1)]
     unit = gtsam.noiseModel.Unit.Create(rhs.shape[1] if algebra is not None else N_STATES)
     for j, t in enumerate(anchors):
         initial.insert(A(j), x_init[j])
@@ -127,7 +128,7 @@ def build_interval_graph(model: StateModel, inputs: FilterInputs, anchor_initial
     return IntervalGraph(graph, initial, anchors, layout, algebra, [iv[:4] for iv in intervals])
 
 
-def _gtsam_interval(model, inputs, layout, j):
+def _gtsam_interval(model, inputs, layout, j, models):
     """The reference elimination of interval j: its chain of factors, the samples eliminated by GTSAM (QR).
 
     Returns (bayes_net or None, keys, times, sample indices, factor on (A(j), A(j+1))).
@@ -139,7 +140,7 @@ def _gtsam_interval(model, inputs, layout, j):
     times = np.concatenate([[layout.anchor_times[j]], inputs.accel_t_rel_s[inside] if count else [],
                             [layout.anchor_times[j + 1]]])
     linear = gtsam.GaussianFactorGraph()
-    own = interval_models(model, inputs)[int(interval_of(inputs, layout.anchor_times[j + 1]))]  # its a_lf σ
+    own = models[int(interval_of(inputs, layout.anchor_times[j + 1]))]  # its a_lf (σ, B)
     for i in range(len(chain) - 1):
         Phi, Q = own.discretize(times[i + 1] - times[i])
         W = _whitened(Q)

@@ -30,6 +30,7 @@ MAX_RESIDUAL_MPS2 = 0.01  # the restored run's error below 1 Hz (measured 0.0019
 MIN_RAW_MPS2 = 0.1  # ... the as-recorded sensor's, which misses everything below 0.2 Hz (0.59)
 ATOL_EXACT_BRIDGE = 1e-12  # a cubic Hermite reproduces a quadratic road exactly
 RTOL_BRIDGE = 0.01  # windows and points subsampled against every one (measured 1e-5 on the quadratic, 6e-4 wavy)
+RTOL_BRIDGE_LENGTH = 0.02  # the ends' speeds from a 1 s Savitzky-Golay fit of exact positions
 RTOL_PINNED = 1e-6  # the exact steps against midpoint sums of 8000 white increments (measured 1.4e-7)
 BRIDGE_SIGMA_FACTOR = 1.5  # a bridge's σ against its true error, force and velocity (measured on
 # `outage` seed 43 1.08 and 1.04; force 1.59, 0.79, 1.62 on seeds 13 (40 s), 1 and 2 (300 s), velocity
@@ -325,3 +326,25 @@ def test_pinned_velocity_error_is_gaussian_conditioning_of_the_integrated_proces
     np.testing.assert_allclose(gain, expected_gain, rtol=RTOL_PINNED, atol=RTOL_PINNED * np.abs(gain).max())
     np.testing.assert_allclose(variance, expected_variance, rtol=RTOL_PINNED,
                                atol=RTOL_PINNED * variance.max())
+
+
+def test_an_outage_around_a_u_turn_is_bridged_over_the_road_not_its_chord():
+    """10 s without GNSS at 10 m/s that end 10 m from where they began: the road under it is 100 m
+    (the ends' speed times the outage), not the 10 m chord, so the road after it keeps its place
+    along the distance (its grade is that of the road) and the bridge carries an error."""
+    from phasefusion.accel_restore import grade_bridges
+
+    t = np.arange(0.0, 60.0, 0.05)
+    east = np.where(t < 20.0, 10.0 * t, np.where(t < 30.0, 200.0, 200.0 - 10.0 * (t - 30.0)))
+    north = np.where(t < 30.0, 0.0, 10.0)
+    s = np.where(t < 20.0, 10.0 * t, np.where(t < 30.0, 200.0 + 10.0 * (t - 20.0), 300.0 + 10.0 * (t - 30.0)))
+    up = 2.0 * np.sin(2 * np.pi * s / 150.0)  # heights along the road travelled
+    keep = (t < 20.0) | (t >= 30.0)
+    (bridge,) = grade_bridges(t[keep], np.column_stack([east, north, up])[keep], t[0], t[-1])
+    assert bridge.t_begin_s == pytest.approx(19.95) and bridge.t_end_s == pytest.approx(30.0)
+    assert bridge.length_m == pytest.approx(10.0 * 10.05, rel=RTOL_BRIDGE_LENGTH)
+    assert bridge.lf_sigma_mps2 > 0.0 and bridge.velocity_sigma_mps > 0.0
+    after = (t[keep] >= 32.0) & (t[keep] <= 58.0)  # away from the stretch's own ends
+    true_grade = 2.0 * 2 * np.pi / 150.0 * np.cos(2 * np.pi * s[keep][after] / 150.0)
+    grade = road_grade(t[keep], np.column_stack([east, north, up])[keep])[after]
+    assert np.abs(grade - true_grade).max() < ATOL_GRADE

@@ -21,6 +21,7 @@ RTOL_TAU = 0.2  # Sokal's estimate of τ_int over 200 000 samples: a few per cen
 TAU_SAMPLES = 100.0  # correlation time of the synthetic errors, in samples (0.1 s at 1 kHz)
 N_REPLICAS = 200  # replications for the band's own coverage
 Z_95 = 1.959963984540054  # two-sided 95 % of the normal
+MIN_FLAGGED = 0.9  # runs with σ 30 % too small whose coverage falls below its band (measured 1.00)
 REPLICA_SAMPLES = 5_000
 
 
@@ -148,26 +149,30 @@ def test_nees_band_holds_its_probability_on_correlated_errors():
     assert naive_inside / N_REPLICAS < 0.95 - tolerance, naive_inside  # so the correlation matters
 
 
-def test_coverage_band_holds_its_probability_on_correlated_errors():
-    """Honest AR(1) errors: each run's k=2 coverage falls inside its own band (from the indicator's
-    n_eff) ≈ 95 % of the time (measured 0.92), where the binomial band of independent samples holds
-    far less often (0.43)."""
+def test_coverage_band_holds_honest_runs_and_flags_a_sigma_too_small():
+    """AR(1) errors: with honest σ each run's k=2 coverage falls inside its own band (n_eff from z's
+    τ_int: it errs wide, measured 1.00), where the band of independent samples holds 0.43 of them;
+    with σ 30 % too small the band flags the run (measured 1.00 of them)."""
     rng = np.random.default_rng(6)
     truth = _truth(n=REPLICA_SAMPLES)
     sd = np.ones(len(QUANTITY_COLUMNS))
-    inside = naive_inside = runs = 0
+    inside = naive_inside = flagged = runs = 0
     naive = Z_95 * np.sqrt(P_K2 * (1 - P_K2) / REPLICA_SAMPLES)
     for _ in range(N_REPLICAS // 4):  # four columns a replication: 200 runs
         error = _ar1(rng, (REPLICA_SAMPLES, sd.size), 20.0)
-        columns = against_truth(_solution(truth, error, sd), truth)["columns"]
+        honest = against_truth(_solution(truth, error, sd), truth)["columns"]
+        small = against_truth(_solution(truth, error, 0.7 * sd), truth)["columns"]
         for c in QUANTITY_COLUMNS[:4]:
-            low, high = columns[c]["coverage_k2_band"]
-            inside += low <= columns[c]["coverage_k2"] <= high
-            naive_inside += abs(columns[c]["coverage_k2"] - P_K2) <= naive
+            low, high = honest[c]["coverage_k2_band"]
+            inside += low <= honest[c]["coverage_k2"] <= high
+            naive_inside += abs(honest[c]["coverage_k2"] - P_K2) <= naive
+            low, high = small[c]["coverage_k2_band"]
+            flagged += small[c]["coverage_k2"] < low
             runs += 1
     tolerance = Z_BINOMIAL * np.sqrt(0.95 * 0.05 / runs)
-    assert abs(inside / runs - 0.95) < tolerance, inside / runs
+    assert inside / runs > 0.95 - tolerance, inside / runs
     assert naive_inside / runs < 0.95 - tolerance, naive_inside / runs
+    assert flagged / runs > MIN_FLAGGED, flagged / runs
 
 
 def test_without_truth_differences_sigma_and_status():

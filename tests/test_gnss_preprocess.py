@@ -9,6 +9,9 @@ from phasefusion.run import load_run
 from .gnss_truth import true_sd_integers
 from .simruns import simulated
 
+MAX_ZENITH_SCALE_SIGMA = 0.02  # 300 s over 3 km tell T_z to 1.3 % (the prior is 10 %)
+Z_SCALE = 3.0  # the fitted scale against the real one, in its σ (measured 0.02 σ)
+
 MIN_FIX_RATIO_AFTER_10S = 0.98
 DATUM_SPREAD_CYCLES = 1e-6  # fixed single differences minus truth: one common value per epoch
 SLIP_TIME_TOLERANCE_S = 1e-3
@@ -91,3 +94,21 @@ def test_twenty_seeds(tmp_path_factory, scenario):
         pre = _check_run(result, meta, folder)
         if scenario == "outage":
             assert pre.slips == []
+
+
+def test_the_standard_atmospheres_zenith_delay_is_fitted_to_the_real_one(tmp_path_factory):
+    """`outage` seed 1 (3 km, 300 s) under a troposphere 3.2 % off the standard one: the fitted scale
+    of the elevation-difference term T_z (m(el_rov) - m(el_ref)) finds it (tropo_estimate)."""
+    import json
+
+    from phasefusion.gnss.troposphere import saastamoinen_zenith_m, standard_atmosphere
+
+    result, meta, folder = simulated(tmp_path_factory, "outage", 1, duration_s=300.0)
+    pre = preprocess(load_run(result.run_toml))
+    fit = pre.facts["troposphere_fit"]
+    air, frame = json.loads((folder / "meta.json").read_text())["atmosphere"], pre.frame
+    standard = sum(saastamoinen_zenith_m(frame.lat_rad, frame.h_m, *standard_atmosphere(frame.h_m)))
+    real = sum(saastamoinen_zenith_m(frame.lat_rad, frame.h_m, *standard_atmosphere(
+        frame.h_m, air["relative_humidity"], air["pressure_offset_hpa"], air["temperature_offset_k"])))
+    assert fit["zenith_sigma"] < MAX_ZENITH_SCALE_SIGMA
+    assert abs(fit["zenith_scale"] - (real / standard - 1.0)) < Z_SCALE * fit["zenith_sigma"]

@@ -176,3 +176,17 @@ def test_a_bridged_interval_takes_the_bridges_own_gauss_markov(clean_inputs):
     np.testing.assert_allclose(sigma[j] ** 2, model.lf_sigma_mps2**2 + BRIDGE_LF_SIGMA_MPS2**2, rtol=1e-14)
     np.testing.assert_array_equal(np.delete(sigma, j), model.lf_sigma_mps2)  # the grade is known elsewhere
     np.testing.assert_array_equal(np.delete(rate, j), model.lf_rate_per_s)
+
+
+def test_gnss_epochs_after_the_last_accelerometer_sample(clean_inputs):
+    """A log whose GNSS outlasts the accelerometer: the epochs after the last sample are pieces with
+    no samples, and the compiled filter and RTS take them as the plain ones do."""
+    model, inputs = clean_inputs
+    window = _window(inputs, 12.0, 14.0)
+    keep = window.accel_t_rel_s < 13.0  # the accelerometer stops a second before the GNSS
+    window = dataclasses.replace(window, accel_t_rel_s=window.accel_t_rel_s[keep],
+                                 accel_enu_mps2=window.accel_enu_mps2[keep], theta_rad=window.theta_rad[keep])
+    x_plain, P_plain = rts_smooth(forward_filter(model, window, keep_steps=True))
+    _, x_s, P_s = rts_smooth_fast(model, window, covariance="full")
+    assert np.abs(x_s[:, :3] - x_plain[:, :3]).max() < ATOL_MEAN_SD_M
+    assert _relative_to_sigmas(P_s, P_plain) < RTOL_COV_SD

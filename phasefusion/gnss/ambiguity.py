@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..measurements import undifferenced_variance_m2
+from ..measurements import shared_phase_variance_scale, undifferenced_variance_m2
 from ..model import StateModel
 from .differences import WAVELENGTHS_M
 from .lambda_search import integer_least_squares
@@ -112,7 +112,9 @@ class _Filter:
 
 
 def _variance(model, el_rov, el_ref, kind):
-    return undifferenced_variance_m2(model, el_rov, kind) + undifferenced_variance_m2(model, el_ref, kind)
+    """A single difference's variance; a phase's shared by L1 and L2 (``shared_phase_variance_scale``)."""
+    scale = shared_phase_variance_scale(model) if kind == "phase" else 1.0
+    return (undifferenced_variance_m2(model, el_rov, kind) + undifferenced_variance_m2(model, el_ref, kind)) * scale
 
 
 def _observation(filt, rows, ref, phase_m, code_m, sat_ref, sat_rov, var_phase, var_code, arc):

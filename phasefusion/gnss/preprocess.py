@@ -22,7 +22,7 @@ import pandas as pd
 
 from ..errors import PhasefusionError, PhasefusionWarning
 from ..frames import LocalFrame, ecef_to_geodetic
-from ..measurements import undifferenced_variance_m2
+from ..measurements import shared_phase_variance_scale, undifferenced_variance_m2
 from ..run import Run
 from .ambiguity import AmbiguityResult, resolve_ambiguities
 from .differences import (WAVELENGTHS_M, PairedEpochs, SingleDifferences, pair_epochs, single_differences,
@@ -33,11 +33,12 @@ from .rinex_nav import read_navigation
 from .rinex_obs import read_observations
 from .slips import detect_slips, tdcp_slips
 from .spp import code_solution
+from .tropo_estimate import fit_troposphere, standard_zenith_m, troposphere_columns
 
 MIN_SATELLITES = 4
 HEADER_POSITION_WARNING_M = 100.0
 CODE_POSITION_WARNING_M = 30.0
-STAGES = ("read", "code solution", "single differences", "slips", "ambiguities", "corrections")
+STAGES = ("read", "code solution", "single differences", "slips", "ambiguities", "corrections", "troposphere")
 
 
 @dataclass(frozen=True)
@@ -237,6 +238,23 @@ def epoch_baselines(sd, phase_m, var_m2, use, n_epochs):
     return baseline, sigma
 
 
+def _fit_troposphere(sd, corrected, var_phase, use, baseline, columns, zenith):
+    """``tropo_estimate.fit_troposphere`` on the fixed rows (L1 and L2 each a row) at the epoch-wise
+    baselines; None where no epoch has a baseline."""
+    use = use & np.all(np.isfinite(baseline[sd.epoch]), axis=1)
+    if not use.any():
+        return None
+    r = baseline[sd.epoch[use]]
+    los = sd.sat_rov_enu_m[use] - r
+    rng = np.linalg.norm(los, axis=1)
+    difference = rng - np.linalg.norm(sd.sat_ref_enu_m[use], axis=1)
+    both = np.r_[np.zeros(use.sum(), int), np.ones(use.sum(), int)]  # L1 rows, then L2 rows
+    residual = np.concatenate([corrected[use, 0] - difference, corrected[use, 1] - difference])
+    fit, _ = fit_troposphere(np.tile(sd.epoch[use], 2), np.tile(los / rng[:, None], (2, 1)), both + 1, residual,
+                             np.tile(var_phase[use], 2), np.tile(columns[use], (2, 1)), zenith)
+    return fit
+
+
 def _velocity(times, baseline, interval):
     """Central differences of the epoch-wise baseline, where both neighbours are there and close."""
     velocity = np.full_like(baseline, np.nan)
@@ -308,7 +326,7 @@ def preprocess(run: Run, options: PreprocessOptions | None = None, progress=None
                                f"fewer than {MIN_SATELLITES} common satellites at every epoch")
     sd = _take(sd, enough[sd.epoch])
     var_phase = (undifferenced_variance_m2(model, sd.elevation_rad)
-                 + undifferenced_variance_m2(model, sd.elevation_ref_rad))
+                 + undifferenced_variance_m2(model, sd.elevation_ref_rad)) * shared_phase_variance_scale(model)
     approx_enu = frame.enu_from_ecef(paired.rover_ecef_m)
     _, _, h_code = ecef_to_geodetic(paired.rover_ecef_m)
     dl = troposphere_difference_m(sd, (h_code - frame.h_m)[sd.epoch], options.troposphere, frame, h_code[sd.epoch])
@@ -353,6 +371,15 @@ def preprocess(run: Run, options: PreprocessOptions | None = None, progress=None
             ambiguity = _common_clock_on_both_frequencies(apply_ionosphere(corrected, iono), ambiguity, fixed, datum)
             corrected = apply_ionosphere(uncorrected - ambiguity * WAVELENGTHS_M, iono)
     baseline, baseline_sigma = epoch_baselines(sd, corrected, var_phase, fixed & masked, paired.n)
+    tropo_fit = None
+    say("troposphere")
+    if options.troposphere == "height":
+        zenith = standard_zenith_m(frame)
+        columns = troposphere_columns((h_rover - frame.h_m)[sd.epoch], sd.elevation_rad, sd.elevation_ref_rad, zenith)
+        tropo_fit = _fit_troposphere(sd, corrected, var_phase, fixed & masked, baseline, columns, zenith)
+        if tropo_fit is not None:
+            corrected = corrected - (columns @ (tropo_fit.height_scale, tropo_fit.zenith_scale))[:, None]
+            baseline, baseline_sigma = epoch_baselines(sd, corrected, var_phase, fixed & masked, paired.n)
 
     slips = _slip_list(sd, detection, amb, ambiguity, fixed, tdcp_cycles, times, paired.t0_s)
     measurements = _measurement_table(sd, corrected, var_phase, ambiguity, fixed, detection, amb, times, paired,
@@ -361,6 +388,7 @@ def preprocess(run: Run, options: PreprocessOptions | None = None, progress=None
     facts = _facts(rover, reference, paired, sd, epochs, slips, detection, enough, no_ephemeris,
                    reference_code_offset, nav)
     facts["ionosphere"] = None if iono_fit is None else dataclasses.asdict(iono_fit)
+    facts["troposphere_fit"] = None if tropo_fit is None else dataclasses.asdict(tropo_fit)
     return Preprocessed(measurements, epochs, slips, facts, paired.t0_s, frame)
 
 

@@ -1,0 +1,91 @@
+"""What the standard atmosphere gets wrong in the tropospheric correction, fitted to the run's fixed phases.
+
+The correction of eq. (5) and its elevation-difference term (``differences.troposphere_difference_m``)
+takes the troposphere from a standard atmosphere:
+
+    Δl = -Δz χ0 m(el_rov) + T_z (m(el_rov) - m(el_ref)).
+
+The real one differs by a few per cent (pressure, temperature, humidity), and at the 0.1 mm the
+smoother resolves that matters: on `outage` seed 1 (3 km, 300 s) the second term's T_z was 3.5 %
+off, which left the smoother's east and north covering 0.85 and 0.87 of their errors, against 0.94
+and 0.96 with it fitted. So both terms get a scale, (1 + k_h) and (1 + k_z), fitted once per run by
+weighted least squares on the fixed single differences, with each epoch's baseline and one τ per
+frequency as nuisance parameters (eliminated epoch by epoch: a Schur complement), and a prior
+k ~ N(0, TROPOSPHERE_SCALE_PRIOR²) so that a run which cannot tell them (a static one, a short one)
+keeps the standard atmosphere. The troposphere is the same on L1 and L2: the correction moves both.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..constants import SURFACE_REFRACTIVITY
+from .troposphere import black_eisner_mapping, saastamoinen_zenith_m, standard_atmosphere
+
+TROPOSPHERE_SCALE_PRIOR = 0.1  # σ of each scale: a real troposphere is within ~10 % of the standard one
+
+
+@dataclass(frozen=True)
+class TroposphereFit:
+    """Attributes:
+        height_scale, zenith_scale: k_h and k_z; height_sigma, zenith_sigma: their σ (prior included).
+        zenith_m: T_z of the standard atmosphere at the reference; rows: single differences used.
+    """
+
+    height_scale: float
+    zenith_scale: float
+    height_sigma: float
+    zenith_sigma: float
+    zenith_m: float
+    rows: int
+
+
+def standard_zenith_m(frame) -> float:
+    """T_z, the standard atmosphere's zenith delay at the reference antenna (hydrostatic + wet), m."""
+    p, t, e = standard_atmosphere(frame.h_m)
+    return float(sum(saastamoinen_zenith_m(frame.lat_rad, frame.h_m, p, t, e)))
+
+
+def troposphere_columns(height_difference_m, elevation_rad, elevation_ref_rad, zenith_m: float) -> np.ndarray:
+    """(m, 2) the two terms of the correction per row, whose scales are fitted: -Δz χ0 m(el_rov) and
+    T_z (m(el_rov) - m(el_ref))."""
+    m_rov = black_eisner_mapping(elevation_rad)
+    return np.column_stack([-np.asarray(height_difference_m) * SURFACE_REFRACTIVITY * m_rov,
+                            zenith_m * (m_rov - black_eisner_mapping(elevation_ref_rad))])
+
+
+def fit_troposphere(epoch, los_unit, freq, residual_m, var_m2, columns, zenith_m: float
+                    ) -> tuple[TroposphereFit, np.ndarray]:
+    """The scales of the two correction terms, from the phase residuals at the epoch-wise baselines.
+
+    Args:
+        epoch (r,), los_unit (r, 3) the rover's unit lines of sight, freq (r,) 1 or 2: the rows used
+            (each L1 and L2 phase its own row); residual_m (r,): corrected phase minus the range
+            difference at the epoch's baseline; var_m2 (r,): their variance; columns (r, 2):
+            ``troposphere_columns`` of the rows; zenith_m: the T_z they were formed with.
+    Returns:
+        (the fit, the correction (r,) to subtract from each row: columns @ (k_h, k_z)).
+    """
+    normal = np.eye(2) / TROPOSPHERE_SCALE_PRIOR**2
+    rhs = np.zeros(2)
+    order = np.argsort(epoch, kind="stable")
+    starts = np.flatnonzero(np.r_[True, np.diff(epoch[order]) != 0])
+    sizes = np.diff(np.r_[starts, order.size])
+    for size in np.unique(sizes):  # epochs of one size at once: [baseline, τ₁, τ₂] per epoch
+        rows = order[starts[sizes == size][:, None] + np.arange(size)]
+        A = np.concatenate([-los_unit[rows], (freq[rows] == 1)[..., None], (freq[rows] == 2)[..., None]], axis=2)
+        w = 1.0 / var_m2[rows]
+        X, y = columns[rows], residual_m[rows]
+        N = np.einsum("eki,ek,ekj->eij", A, w, A) + 1e-12 * np.eye(5)  # an epoch of one frequency: τ₂ unused
+        NX = np.einsum("eki,ek,ekj->eij", A, w, X)
+        Ny = np.einsum("eki,ek,ek->ei", A, w, y)
+        NX_solved = np.linalg.solve(N, NX)
+        normal += np.einsum("eki,ek,ekj->ij", X, w, X) - np.einsum("eij,eik->jk", NX, NX_solved)
+        rhs += np.einsum("eki,ek,ek->i", X, w, y) - np.einsum("eij,ei->j", NX_solved, Ny)
+    scales = np.linalg.solve(normal, rhs)
+    sigma = np.sqrt(np.diag(np.linalg.inv(normal)))
+    fit = TroposphereFit(float(scales[0]), float(scales[1]), float(sigma[0]), float(sigma[1]), zenith_m,
+                         int(epoch.size))
+    return fit, columns @ scales
