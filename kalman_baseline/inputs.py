@@ -91,9 +91,11 @@ def interval_lf_parameters(model: StateModel, inputs: FilterInputs) -> tuple[np.
     The model's σ_lf and B where the road's grade is measured. Over a bridged interval the restored
     force is off by the bridge's error as well, a Gauss-Markov process of its own (rate B_b, σ_b:
     ``accel_restore.Bridge``, sized on the run's own road): a_lf then takes B_b and
-    σ² = σ_lf² + σ_b² (eq. 16), relaxing from its variance entering the gap (B_b is the faster by
-    far: a bridge's error swings within a fifth of its length). Φ and Q stay constant within each
-    interval, as every estimator's compiled structure needs.
+    σ² = σ_lf² + σ_b² (eq. 16), relaxing from its variance entering the gap (B_b is the faster on
+    the drives measured: a bridge's error swings within a fifth of its length). The grade's error
+    lies along the track, but a_lf_e and a_lf_n are separate states (and state groups of the
+    smoother's compiled elimination), so both take σ_b: conservative across the track. Φ and Q stay
+    constant within each interval, as every estimator's compiled structure needs.
     """
     g = len(inputs.gnss)
     sigma = np.full(g + 1, model.lf_sigma_mps2)
