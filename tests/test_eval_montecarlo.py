@@ -42,7 +42,7 @@ PAPER_XFAIL = pytest.mark.xfail(strict=True, reason=(
     "paper, 20 × 20 s, model calibrated on paper seed 100 with the accelerometer restored, the "
     "ionosphere fitted with the code prior and L2's phase noise apart from L1's (measured 2026-12-14): "
     "horizontal position and speed are inside the band for both (filter e/n 0.959/0.959, speed 0.964; "
-    "batch 0.964/0.941, 0.948; NEES position 2.72 [2.89, 3.11] and 2.89 [2.70, 3.32]), the velocity is "
+    "batch 0.964/0.941, 0.948; NEES position 2.72 [2.89, 3.11] and 2.88 [2.79, 3.21]), the velocity is "
     "not: ve/vn 0.981/0.986 and 0.976/0.967, vu 0.997 and 0.996, NEES velocity 1.83 [2.88, 3.12] and "
     "2.06 [2.84, 3.16]. The vertical has no accelerometer, and a random-walk acceleration on a smooth road "
     "profile makes σ(v_u) too large (60 s runs: vu coverage 0.996 smoothed, 0.899 filtered); half of each "
