@@ -78,6 +78,13 @@ class FilterInputs:
     bridge_lf_sigma_mps2: np.ndarray | None = None
     bridge_lf_rate_per_s: np.ndarray | None = None
 
+    def __post_init__(self):
+        for name in ("bridge_lf_sigma_mps2", "bridge_lf_rate_per_s"):
+            value = getattr(self, name)
+            if value is not None and np.shape(value) != (len(self.gnss) + 1,):
+                raise ValueError(f"{name} must hold one value per interval of the GNSS epochs "
+                                 f"({len(self.gnss) + 1}), not {np.shape(value)}")
+
 
 def interval_of(inputs: FilterInputs, t_rel_s) -> np.ndarray:
     """The interval of the GNSS epochs a propagation ending at t_rel_s crosses: j for t in
