@@ -76,6 +76,11 @@ def summary_lines(fr: FilterRun) -> list[str]:
 def restoration_line(r: Restoration) -> str:
     """The restored accelerometer in one line: its fitted offset and the fit's position residual
     (a wrong coupling corner in the run file raises the residual many times: 5 % gave 16×)."""
+    bridged = ""
+    if r.bridges:
+        worst = max(r.bridges, key=lambda b: b.velocity_sigma_mps)
+        bridged = (f", grade bridged over {len(r.bridges)} outage(s) (at worst {worst.length_m:.0f} m, "
+                   f"±{worst.velocity_sigma_mps:.3f} m/s of velocity)")
     return (f"accel     low frequencies restored: offset x {r.offset_mps2[0]:+.4f} y {r.offset_mps2[1]:+.4f} m/s², "
             f"fit residual {1e3 * r.residual_rms_m:.1f} mm, road grade up to {100 * r.grade_max:.1f} %, "
-            f"{r.dropouts} dropout(s)")
+            f"{r.dropouts} dropout(s){bridged}")

@@ -142,6 +142,7 @@ def _cmd_smooth(args) -> int:
     """The GTSAM smoother (interval graph, batch or iSAM2) → a solution file."""
     from pathlib import Path
 
+    from kalman_baseline.solve import restoration_line
     from smoother.solve import smooth_run
 
     from .run import load_run, read_model_file
@@ -158,6 +159,8 @@ def _cmd_smooth(args) -> int:
     print(f"speed     expanded uncertainty (k=2) median {np.median(u95):.3f} km/h (the paper: ±0.2 km/h)")
     print(f"position  median σ east {1e3 * np.median(table.sd_e_m):.1f} mm, north {1e3 * np.median(table.sd_n_m):.1f} mm, "
           f"up {1e3 * np.median(table.sd_u_m):.1f} mm")
+    if sm.restoration is not None:
+        print(restoration_line(sm.restoration))
     print(f"wrote     {path}")
     return EXIT_OK
 

@@ -17,6 +17,7 @@ from tqdm.auto import tqdm
 
 from kalman_baseline.fast import forward_filter_fast
 from kalman_baseline.inputs import filter_inputs
+from phasefusion.accel_restore import Restoration
 from phasefusion.gnss.preprocess import Preprocessed, preprocess
 from phasefusion.model import StateModel
 from phasefusion.run import Run
@@ -40,6 +41,7 @@ class SmoothRun:
             of a GNSS-only run. iterations: Gauss-Newton iterations (1 for iSAM2).
         solver: "batch" or "isam2"; preprocessed: the GNSS preprocessing it used.
         incremental: with iSAM2, its newest-anchor estimate and covariance after every update.
+        restoration: what restoring the accelerometer's low frequencies found, or None.
     """
 
     solution: pd.DataFrame
@@ -47,6 +49,7 @@ class SmoothRun:
     solver: str
     preprocessed: Preprocessed
     incremental: IncrementalResult | None = None
+    restoration: Restoration | None = None
 
 
 def _entry_values(model: StateModel, forward, anchor_times: np.ndarray) -> np.ndarray:
@@ -93,4 +96,5 @@ def smooth_run(run: Run, model: StateModel | None = None, solver: str = "batch",
     stages.close()
     status = forward.status.copy()
     status[status == "init"] = "fixed"  # a smoother's early samples already know the first fix
-    return SmoothRun(solution_table(pre.t0_s + t_out, x_out, P_out, status), iterations, solver, pre, incremental)
+    return SmoothRun(solution_table(pre.t0_s + t_out, x_out, P_out, status), iterations, solver, pre, incremental,
+                     inputs.restoration)

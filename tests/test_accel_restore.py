@@ -348,3 +348,13 @@ def test_an_outage_around_a_u_turn_is_bridged_over_the_road_not_its_chord():
     true_grade = 2.0 * 2 * np.pi / 150.0 * np.cos(2 * np.pi * s[keep][after] / 150.0)
     grade = road_grade(t[keep], np.column_stack([east, north, up])[keep])[after]
     assert np.abs(grade - true_grade).max() < ATOL_GRADE
+
+
+def test_the_smoother_summary_names_the_bridged_outage(tmp_path_factory, tmp_path, capsys):
+    from phasefusion import cli
+
+    result, meta, folder = simulated(tmp_path_factory, "outage", 43, duration_s=60.0)
+    assert cli.main(["smooth", str(result.run_toml), "--solver", "batch", "--out", str(tmp_path / "s.csv"),
+                     "--quiet"]) == 0
+    (line,) = [s for s in capsys.readouterr().out.splitlines() if s.startswith("accel")]
+    assert "grade bridged over 1 outage(s) (at worst 207 m" in line
