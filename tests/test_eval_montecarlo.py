@@ -215,6 +215,7 @@ def _busy_worker(client):
     return None
 
 
+@pytest.mark.timeout(3 * KILL_WAIT_S, method="thread")  # once (2026-12-14) it hung past 10 min, workers idle
 def test_killing_a_worker_reruns_only_its_runs_and_leaves_finished_files_intact(tmp_path):
     out = tmp_path / "mc"
     box = {}
