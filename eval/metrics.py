@@ -133,8 +133,9 @@ def against_truth(solution: pd.DataFrame, truth: pd.DataFrame, *, source=None) -
 
     Returns:
         {"columns": {col: {"rms", "max" (of |e|), "bias" (mean e), "coverage_k2" (share of
-        |e| ≤ 2σ), "coverage_k2_n_eff" and "coverage_k2_band" (``coverage_band``), "median_sd"}}, "nees": {"position"|"velocity": {"mean", "lower", "upper", "dof",
-        "dim", "n_eff", "correlation_time_s"}}, "u95_speed_kmh": median 2σ of speed, "samples": n}.
+        |e| ≤ 2σ), "coverage_k2_n_eff" and "coverage_k2_band" (``coverage_band``), "median_sd"}},
+        "nees": {"position"|"velocity": {"mean", "lower", "upper", "dof", "dim", "n_eff",
+        "correlation_time_s"}}, "u95_speed_kmh": median 2σ of speed, "samples": n}.
 
     Raises:
         PhasefusionError: the solution's times reach outside the truth, or do not overlap it.

@@ -280,7 +280,7 @@ def _forward(model: StateModel, inputs: FilterInputs, differences: str, covarian
     t_acc = np.ascontiguousarray(inputs.accel_t_rel_s, dtype=float)
     z_acc = np.ascontiguousarray(inputs.accel_enu_mps2, dtype=float)
     n = t_acc.size
-    gnss_t = np.array([g.t_rel_s for g in inputs.gnss])
+    gnss_t = inputs.gnss_t_rel_s
     t_prev = float(min(t_acc[0], gnss_t[0]))
     x, P = initial_state(model, inputs, t_prev)
     out_x = np.empty((n, 12))

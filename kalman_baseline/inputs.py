@@ -18,6 +18,7 @@ for an extra RTS pass per estimator call, and was dropped.)
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -78,6 +79,14 @@ class FilterInputs:
     bridge_lf_sigma_mps2: np.ndarray | None = None
     bridge_lf_rate_per_s: np.ndarray | None = None
 
+    @functools.cached_property
+    def gnss_t_rel_s(self) -> np.ndarray:
+        """(g,) the GNSS epochs' times, in order: computed once (a frozen dataclass keeps its __dict__),
+        read-only, as every estimator shares it."""
+        times = np.array([g.t_rel_s for g in self.gnss], dtype=float)
+        times.setflags(write=False)
+        return times
+
     def __post_init__(self):
         for name in ("bridge_lf_sigma_mps2", "bridge_lf_rate_per_s"):
             value = getattr(self, name)
@@ -89,7 +98,7 @@ class FilterInputs:
 def interval_of(inputs: FilterInputs, t_rel_s) -> np.ndarray:
     """The interval of the GNSS epochs a propagation ending at t_rel_s crosses: j for t in
     (t_{j-1}, t_j], 0 up to the first epoch, g (the number of epochs) after the last."""
-    return np.searchsorted([g.t_rel_s for g in inputs.gnss], t_rel_s, side="left")
+    return np.searchsorted(inputs.gnss_t_rel_s, t_rel_s, side="left")
 
 
 def interval_lf_parameters(model: StateModel, inputs: FilterInputs) -> tuple[np.ndarray, np.ndarray]:

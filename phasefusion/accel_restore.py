@@ -262,12 +262,19 @@ def bridge_errors(stretches, length_m: float, kind: str = "hermite") -> tuple[fl
         return 0.0, 0.0, 0.0  # under a metre of road (a stop): nothing to bridge
     trials = _bridge_trials(stretches, w, kind)
     if trials is None:
-        known = np.concatenate([m for _, _, m in stretches]) if stretches else np.empty(0)
-        spread = UNKNOWN_GRADE_SIGMA if known.size < 2 else float(np.sqrt(2.0) * np.std(known))
-        return spread, 0.5 * length_m * spread, float(length_m)
+        return (*_spread_of_grade(stretches, length_m), float(length_m))
     grade, height = trials
     return (float(np.sqrt(np.mean(grade**2))), float(np.sqrt(np.mean(height**2))),
             float(min(_correlation_steps(grade), w) * GRADE_SPACING_M))
+
+
+def _spread_of_grade(stretches, length_m: float) -> tuple[float, float]:
+    """What a bridge knows of a road it cannot be tried on (``bridge_errors``): (grade error, √2 times
+    the known grade's standard deviation about its mean, or UNKNOWN_GRADE_SIGMA with no road known
+    at all; height error, half the length times that)."""
+    known = np.concatenate([m for _, _, m in stretches]) if stretches else np.empty(0)
+    spread = UNKNOWN_GRADE_SIGMA if known.size < 2 else float(np.sqrt(2.0) * np.std(known))
+    return spread, 0.5 * length_m * spread
 
 
 def pinned_velocity_error(rate_per_s: float, dt_s: float, n: int):
@@ -313,7 +320,7 @@ def _bridge_noise(stretches, length_m: float, duration_s: float, kind: str):
     speed_mps = length_m / duration_s
     trials = _bridge_trials(stretches, w, kind)
     if trials is None:  # nothing to try it on: the spread of grade, correlated over the whole bridge
-        grade_rms, height_rms, _ = bridge_errors(stretches, length_m, kind)
+        grade_rms, height_rms = _spread_of_grade(stretches, length_m)
         rate = 1.0 / duration_s
         velocity_rms = STANDARD_GRAVITY_MPS2 * height_rms / speed_mps
         if kind == "hermite":  # as the smoother sees it, pinned at both ends, like the trials below
@@ -322,18 +329,18 @@ def _bridge_noise(stretches, length_m: float, duration_s: float, kind: str):
             share = _integrated_gauss_markov_mean_variance(rate, duration_s)
         return grade_rms, velocity_rms, rate, velocity_rms / np.sqrt(share)
     grade, height = trials
+    grade_rms = float(np.sqrt(np.mean(grade**2)))
     dt = GRADE_SPACING_M / speed_mps
     rate = 1.0 / (min(_correlation_steps(grade), w) * dt)
     velocity = STANDARD_GRAVITY_MPS2 * height / speed_mps  # (trials, w - 1) at t = k dt
     velocity_rms = float(np.sqrt(np.mean(velocity**2)))
-    if kind != "hermite":
-        return float(np.sqrt(np.mean(grade**2))), velocity_rms, rate, \
-            velocity_rms / np.sqrt(_integrated_gauss_markov_mean_variance(rate, duration_s))
+    if kind != "hermite":  # past the last epoch: as the filter sees it, unpinned
+        share = _integrated_gauss_markov_mean_variance(rate, duration_s)
+        return grade_rms, velocity_rms, rate, velocity_rms / np.sqrt(share)
     gain, variance = pinned_velocity_error(rate, dt, w)
     position_end = integrate.trapezoid(np.pad(velocity, ((0, 0), (1, 1))), dx=dt, axis=1)  # ε is 0 at both ends
     residual = velocity - position_end[:, None] * gain[None, :, 0]
-    sigma = float(np.sqrt(np.mean(residual**2) / np.mean(variance)))
-    return float(np.sqrt(np.mean(grade**2))), velocity_rms, rate, sigma
+    return grade_rms, velocity_rms, rate, float(np.sqrt(np.mean(residual**2) / np.mean(variance)))
 
 
 def _integrated_gauss_markov_mean_variance(rate_per_s: float, duration_s: float) -> float:

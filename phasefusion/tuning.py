@@ -38,6 +38,7 @@ from scipy import integrate, optimize, signal
 
 from .gnss.preprocess import Preprocessed
 from .accel_restore import regular_stretches
+from .gnss.differences import epoch_designs
 from .gnss.qc import residuals_at_epoch_baselines
 from .measurements import rotate_accelerometer
 from .model import StateModel
@@ -159,12 +160,7 @@ def _epoch_fit_residuals(y, los, freq, var, epoch):
     Epochs with the same number of rows are solved together (stacked normal equations).
     """
     residual, leverage = np.empty_like(y), np.empty_like(y)
-    order = np.argsort(epoch, kind="stable")
-    starts = np.flatnonzero(np.r_[True, np.diff(epoch[order]) != 0])
-    sizes = np.diff(np.r_[starts, order.size])
-    for size in np.unique(sizes):
-        rows = order[starts[sizes == size][:, None] + np.arange(size)]  # (epochs, size)
-        A = np.concatenate([-los[rows], (freq[rows] == 1)[..., None], (freq[rows] == 2)[..., None]], axis=2)
+    for rows, A in epoch_designs(epoch, los, freq):  # rows (epochs, size)
         w = 1.0 / np.sqrt(var[rows])
         Aw, yw = A * w[..., None], y[rows] * w
         N = np.einsum("eki,ekj->eij", Aw, Aw) + 1e-12 * np.eye(5)  # an epoch of one frequency: τ₂ unused

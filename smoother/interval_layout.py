@@ -46,7 +46,7 @@ class IntervalLayout:
 
 def interval_layout(inputs: FilterInputs) -> IntervalLayout:
     """The anchors of a run and which samples and steps each interval holds (vectorised)."""
-    gnss_t = np.array([g.t_rel_s for g in inputs.gnss])
+    gnss_t = inputs.gnss_t_rel_s
     t_acc = np.empty(0) if inputs.accel_t_rel_s is None else np.asarray(inputs.accel_t_rel_s, float)
     if t_acc.size:
         anchors = np.unique(np.concatenate([[min(t_acc[0], gnss_t[0])], gnss_t, [max(t_acc[-1], gnss_t[-1])]]))

@@ -186,3 +186,19 @@ def troposphere_difference_m(sd: SingleDifferences, height_difference_m, model: 
         reference = slant_delay_m(frame.lat_rad, h_ref, np.maximum(sd.elevation_ref_rad, 0.02))
         return rover - reference
     raise ValueError(f"troposphere model must be 'height', 'full' or 'none', not {model!r}")
+
+
+def epoch_designs(epoch: np.ndarray, los_unit: np.ndarray, freq: np.ndarray):
+    """Each epoch's single-difference rows and their design on [baseline, τ₁, τ₂], epochs of one
+    size at a time (so their normal equations stack).
+
+    Args: epoch (r,), los_unit (r, 3) the rover's unit lines of sight, freq (r,) 1 or 2.
+    Yields: (rows (e, size) indices into the r rows, A (e, size, 5) = [-u, [f = 1], [f = 2]]).
+    """
+    order = np.argsort(epoch, kind="stable")
+    starts = np.flatnonzero(np.r_[True, np.diff(epoch[order]) != 0])
+    sizes = np.diff(np.r_[starts, order.size])
+    for size in np.unique(sizes):
+        rows = order[starts[sizes == size][:, None] + np.arange(size)]
+        yield rows, np.concatenate([-los_unit[rows], (freq[rows] == 1)[..., None], (freq[rows] == 2)[..., None]],
+                                   axis=2)

@@ -248,11 +248,10 @@ def _fit_troposphere(sd, corrected, var_phase, use, baseline, columns, zenith):
     los = sd.sat_rov_enu_m[use] - r
     rng = np.linalg.norm(los, axis=1)
     difference = rng - np.linalg.norm(sd.sat_ref_enu_m[use], axis=1)
-    both = np.r_[np.zeros(use.sum(), int), np.ones(use.sum(), int)]  # L1 rows, then L2 rows
+    freq = np.repeat([1, 2], use.sum())  # L1 rows, then L2 rows
     residual = np.concatenate([corrected[use, 0] - difference, corrected[use, 1] - difference])
-    fit, _ = fit_troposphere(np.tile(sd.epoch[use], 2), np.tile(los / rng[:, None], (2, 1)), both + 1, residual,
-                             np.tile(var_phase[use], 2), np.tile(columns[use], (2, 1)), zenith)
-    return fit
+    return fit_troposphere(np.tile(sd.epoch[use], 2), np.tile(los / rng[:, None], (2, 1)), freq, residual,
+                           np.tile(var_phase[use], 2), np.tile(columns[use], (2, 1)), zenith)
 
 
 def _velocity(times, baseline, interval):

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..constants import SURFACE_REFRACTIVITY
+from .differences import epoch_designs
 from .troposphere import black_eisner_mapping, saastamoinen_zenith_m, standard_atmosphere
 
 TROPOSPHERE_SCALE_PRIOR = 0.1  # σ of each scale: a real troposphere is within ~10 % of the standard one
@@ -56,8 +57,7 @@ def troposphere_columns(height_difference_m, elevation_rad, elevation_ref_rad, z
                             zenith_m * (m_rov - black_eisner_mapping(elevation_ref_rad))])
 
 
-def fit_troposphere(epoch, los_unit, freq, residual_m, var_m2, columns, zenith_m: float
-                    ) -> tuple[TroposphereFit, np.ndarray]:
+def fit_troposphere(epoch, los_unit, freq, residual_m, var_m2, columns, zenith_m: float) -> TroposphereFit:
     """The scales of the two correction terms, from the phase residuals at the epoch-wise baselines.
 
     Args:
@@ -66,16 +66,11 @@ def fit_troposphere(epoch, los_unit, freq, residual_m, var_m2, columns, zenith_m
             difference at the epoch's baseline; var_m2 (r,): their variance; columns (r, 2):
             ``troposphere_columns`` of the rows; zenith_m: the T_z they were formed with.
     Returns:
-        (the fit, the correction (r,) to subtract from each row: columns @ (k_h, k_z)).
+        the fit; the correction to subtract from a row is its columns @ (k_h, k_z).
     """
     normal = np.eye(2) / TROPOSPHERE_SCALE_PRIOR**2
     rhs = np.zeros(2)
-    order = np.argsort(epoch, kind="stable")
-    starts = np.flatnonzero(np.r_[True, np.diff(epoch[order]) != 0])
-    sizes = np.diff(np.r_[starts, order.size])
-    for size in np.unique(sizes):  # epochs of one size at once: [baseline, τ₁, τ₂] per epoch
-        rows = order[starts[sizes == size][:, None] + np.arange(size)]
-        A = np.concatenate([-los_unit[rows], (freq[rows] == 1)[..., None], (freq[rows] == 2)[..., None]], axis=2)
+    for rows, A in epoch_designs(epoch, los_unit, freq):  # [baseline, τ₁, τ₂] per epoch, eliminated
         w = 1.0 / var_m2[rows]
         X, y = columns[rows], residual_m[rows]
         N = np.einsum("eki,ek,ekj->eij", A, w, A) + 1e-12 * np.eye(5)  # an epoch of one frequency: τ₂ unused
@@ -86,6 +81,5 @@ def fit_troposphere(epoch, los_unit, freq, residual_m, var_m2, columns, zenith_m
         rhs += np.einsum("eki,ek,ek->i", X, w, y) - np.einsum("eij,ei->j", NX_solved, Ny)
     scales = np.linalg.solve(normal, rhs)
     sigma = np.sqrt(np.diag(np.linalg.inv(normal)))
-    fit = TroposphereFit(float(scales[0]), float(scales[1]), float(sigma[0]), float(sigma[1]), zenith_m,
-                         int(epoch.size))
-    return fit, columns @ scales
+    return TroposphereFit(float(scales[0]), float(scales[1]), float(sigma[0]), float(sigma[1]), zenith_m,
+                          int(epoch.size))
