@@ -31,27 +31,42 @@ SD_COLUMNS = tuple(f"sd_{c}" for c in QUANTITY_COLUMNS)
 SOLUTION_COLUMNS = TRUTH_COLUMNS + SD_COLUMNS + ("status",)
 STATUS_VALUES = ("fixed", "float", "coast", "init")
 KMH_PER_MPS = 3.6
+# the speed's σ near a standstill (``horizontal_speed``): chosen on Monte Carlo draws for k = 2
+# coverage of 0.95 at a true standstill, the least overshoot (≤ 0.979) at a few σ
+SPEED_CROSS_GAIN = 2.0
+SPEED_CROSS_SCALE = 2.0
 
 
 def horizontal_speed(v_enu_mps, P_vel=None):
-    """Horizontal speed (m/s) and, given the velocity covariance (n, 3, 3), its σ by linearisation.
+    """Horizontal speed ŝ = |v̂_h| (m/s) and, given the velocity covariance (n, 3, 3), its σ.
 
-    σ_s² = uᵀ P_en u with u the horizontal unit direction of motion. At standstill the direction is
-    undefined; there σ is taken as the larger principal σ of the horizontal velocity (the spread
-    of the speed is then of that size).
+    Far above its σ the speed's error is the velocity's along the direction of motion u:
+    σ_∥² = uᵀ P_en u. Near a standstill it is not: |v̂| cannot be negative, and at a true standstill
+    it is Rayleigh-distributed, so σ_∥ covered 86 % of such samples within 2σ. The error across the
+    track, σ_⊥² = tr P_en − σ_∥², then adds its second-order part,
+
+        σ_s² = σ_∥² + SPEED_CROSS_GAIN σ_⊥² / (1 + ŝ² / (SPEED_CROSS_SCALE σ_⊥²)),
+
+    which fades below 1 % of σ_⊥² beyond ŝ ≈ 14 σ_⊥. Against Monte Carlo draws (isotropic σ,
+    true speed s): k = 2 covers 0.950 at s = 0 and 0.974–0.978 for s/σ from 0.5 to 3, where the
+    linearisation alone gives 0.864 and 0.938–0.966 (``tests/test_tables.py``). At ŝ = 0 the
+    direction is undefined; u is taken as the larger principal axis of P_en.
     """
     v = np.atleast_2d(np.asarray(v_enu_mps, float))
     speed = np.hypot(v[:, 0], v[:, 1])
     if P_vel is None:
         return speed, None
     P = np.asarray(P_vel, float)[:, :2, :2]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        u = v[:, :2] / speed[:, None]
-    var = np.einsum("ni,nij,nj->n", u, P, u)
     still = ~(speed > 1e-9)
+    u = np.empty((speed.size, 2))
+    u[~still] = v[~still, :2] / speed[~still, None]
     if np.any(still):
-        var[still] = np.linalg.eigvalsh(P[still])[:, -1]
-    return speed, np.sqrt(np.maximum(var, 0.0))
+        u[still] = np.linalg.eigh(P[still])[1][:, :, -1]
+    along = np.einsum("ni,nij,nj->n", u, P, u)
+    across = np.maximum(np.einsum("nii->n", P) - along, 0.0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        second = np.where(across > 0, SPEED_CROSS_GAIN * across / (1.0 + speed**2 / (SPEED_CROSS_SCALE * across)), 0.0)
+    return speed, np.sqrt(np.maximum(along, 0.0) + second)
 
 
 def solution_table(gps_time_s, x, P, status) -> pd.DataFrame:

@@ -6,10 +6,12 @@ import pytest
 
 from phasefusion.errors import PhasefusionError
 from phasefusion.tables import (
-    SOLUTION_COLUMNS, TRUTH_COLUMNS, horizontal_speed, read_table, solution_table, write_table,
+    SOLUTION_COLUMNS, SPEED_CROSS_GAIN, TRUTH_COLUMNS, horizontal_speed, read_table, solution_table, write_table,
 )
 
 RTOL_SPEED_SD_MC = 0.03  # Monte Carlo of 200 000 draws: σ of a σ estimate is 0.16 %, bias at 2 m/s small
+COVERAGE_TOL_STANDSTILL = 0.006  # 100 000 draws: binomial σ of a coverage 0.0007; measured 0.948–0.955
+MAX_COVERAGE_NEAR_STANDSTILL = 0.98  # the issue's upper bound; measured 0.976–0.978 at 1 and 3 σ
 
 
 def _solution(rng, n=500):
@@ -45,8 +47,25 @@ def test_speed_sigma_matches_monte_carlo():
     _, sd = horizontal_speed(v, P)
     draws = v + rng.normal(size=(200_000, 3)) @ L.T
     assert sd[0] == pytest.approx(np.hypot(draws[:, 0], draws[:, 1]).std(), rel=RTOL_SPEED_SD_MC)
-    _, sd_still = horizontal_speed(np.zeros((1, 3)), P)  # standstill: the larger principal σ
-    assert sd_still[0] == pytest.approx(np.sqrt(np.linalg.eigvalsh(P[0, :2, :2])[-1]), rel=1e-14)
+    λ = np.linalg.eigvalsh(P[0, :2, :2])
+    _, sd_still = horizontal_speed(np.zeros((1, 3)), P)  # exactly still: u along the larger axis
+    assert sd_still[0] == pytest.approx(np.sqrt(λ[1] + SPEED_CROSS_GAIN * λ[0]), rel=1e-14)
+
+
+@pytest.mark.parametrize("L", [np.eye(3), np.array([[1.3, 0, 0], [0.4, 0.6, 0], [0, 0, 1.0]])])
+def test_speed_sigma_covers_a_standstill_and_fades_to_the_linearisation(L):
+    """|v̂| at a true standstill is Rayleigh: σ along the motion alone covered 0.864 within 2σ."""
+    rng = np.random.default_rng(7)
+    n = 100_000
+    P = np.broadcast_to(L @ L.T, (n, 3, 3))
+    coverage = {}
+    for s in (0.0, 1.0, 3.0, 40.0):  # true speed, in units of the velocity's σ
+        v = np.array([s, 0.0, 0.0]) + rng.standard_normal((n, 3)) @ L.T
+        speed, sd = horizontal_speed(v, P)
+        coverage[s] = np.mean(np.abs(speed - s) <= 2 * sd)
+    assert coverage[0.0] == pytest.approx(0.9545, abs=COVERAGE_TOL_STANDSTILL)
+    assert max(coverage[1.0], coverage[3.0]) <= MAX_COVERAGE_NEAR_STANDSTILL
+    assert coverage[40.0] == pytest.approx(0.9545, abs=COVERAGE_TOL_STANDSTILL)
 
 
 def test_failed_write_leaves_nothing(tmp_path):
