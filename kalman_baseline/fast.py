@@ -6,8 +6,9 @@ kernel exploits the model's structure instead of multiplying 12 × 12 matrices:
 - Φ couples only (r, v, a) of one axis, decays a_lf and keeps τ (eq. 11, 12, 16), so Φ P Φᵀ is a
   few row and column operations; Q is the closed form of ``StateModel.discretize``, with a_lf's σ
   and B of the interval of GNSS epochs (``inputs.interval_lf_parameters``), constant over a piece;
-- H of the accelerometer (eq. 15) picks a_e - a_lf_e and a_n - a_lf_n, so H P is two differences
-  of rows and the Joseph form P - K(HP) - (HP)ᵀKᵀ + K S Kᵀ costs O(12²).
+- H of the accelerometer (eq. 15) picks a_e - a_lf_e and a_n - a_lf_n (plus the grade's coupling
+  times v_u, ``inputs``), so H P is a few sums of rows and the Joseph form
+  P - K(HP) - (HP)ᵀKᵀ + K S Kᵀ costs O(12²).
 
 - the single-difference update (eq. 4) computes h, H = [-u, …, 1] and the elevation weights
   row by row and solves with a Cholesky factor of the m × m innovation covariance.
@@ -85,22 +86,23 @@ def _propagate(x, P, dt, alpha, B, sigma_lf, q_tau):
 
 
 @njit(cache=True)
-def _accel_update(x, P, z, r_var):
-    """Update with z = [a_e - a_lf_e, a_n - a_lf_n] + v, Joseph form exploiting the sparse H."""
+def _accel_update(x, P, z, r_var, c):
+    """Update with z = [a_e - a_lf_e, a_n - a_lf_n] + c v_u + v (c: the grade's coupling, 2 numbers),
+    Joseph form exploiting the sparse H."""
     HP = np.empty((2, 12))
     for j in range(12):
-        HP[0, j] = P[6, j] - P[9, j]
-        HP[1, j] = P[7, j] - P[10, j]
+        HP[0, j] = P[6, j] - P[9, j] + c[0] * P[5, j]
+        HP[1, j] = P[7, j] - P[10, j] + c[1] * P[5, j]
     S = np.empty((2, 2))
-    S[0, 0] = HP[0, 6] - HP[0, 9] + r_var
-    S[0, 1] = HP[0, 7] - HP[0, 10]
-    S[1, 0] = HP[1, 6] - HP[1, 9]
-    S[1, 1] = HP[1, 7] - HP[1, 10] + r_var
+    S[0, 0] = HP[0, 6] - HP[0, 9] + c[0] * HP[0, 5] + r_var
+    S[0, 1] = HP[0, 7] - HP[0, 10] + c[1] * HP[0, 5]
+    S[1, 0] = HP[1, 6] - HP[1, 9] + c[0] * HP[1, 5]
+    S[1, 1] = HP[1, 7] - HP[1, 10] + c[1] * HP[1, 5] + r_var
     det = S[0, 0] * S[1, 1] - S[0, 1] * S[1, 0]
     Si = np.empty((2, 2))
     Si[0, 0], Si[0, 1], Si[1, 0], Si[1, 1] = S[1, 1] / det, -S[0, 1] / det, -S[1, 0] / det, S[0, 0] / det
-    y0 = z[0] - (x[6] - x[9])
-    y1 = z[1] - (x[7] - x[10])
+    y0 = z[0] - (x[6] - x[9] + c[0] * x[5])
+    y1 = z[1] - (x[7] - x[10] + c[1] * x[5])
     K = np.empty((12, 2))
     for i in range(12):  # K = (HP)ᵀ S⁻¹
         K[i, 0] = HP[0, i] * Si[0, 0] + HP[1, i] * Si[1, 0]
@@ -178,8 +180,10 @@ def _store_covariance(out_P, row, P):
 
 
 @njit(cache=True)
-def _accel_segment(x, P, t_prev, times, z, alpha, B, sigma_lf, q_tau, r_var, out_x, out_P, start, pred_x, pred_P):
-    """Process accelerometer samples times[k], z[k]; write outputs from row ``start``; returns t.
+def _accel_segment(x, P, t_prev, times, z, coupling, alpha, B, sigma_lf, q_tau, r_var, out_x, out_P, start,
+                   pred_x, pred_P):
+    """Process accelerometer samples times[k], z[k] (grade couplings coupling[k]); write outputs
+    from row ``start``; returns t.
 
     out_P is (n, 12, 12) for full covariances, or (n, 13) for what a solution needs: the 12
     variances and the East-North velocity covariance (a gigabyte less for 900 000 samples).
@@ -192,7 +196,7 @@ def _accel_segment(x, P, t_prev, times, z, alpha, B, sigma_lf, q_tau, r_var, out
         if keep_pred:
             pred_x[start + k] = x
             pred_P[start + k] = P
-        _accel_update(x, P, z[k], r_var)
+        _accel_update(x, P, z[k], r_var, coupling[k])
         out_x[start + k] = x
         _store_covariance(out_P, start + k, P)
         t_prev = times[k]
@@ -267,6 +271,13 @@ def forward_filter_checkpointed(model: StateModel, inputs: FilterInputs, differe
     return _forward(model, inputs, differences, covariance, int(chunk_samples))
 
 
+def accel_coupling(inputs: FilterInputs) -> np.ndarray:
+    """(n, 2) each sample's grade coupling on v_u as the kernels take it (zeros where the inputs have none)."""
+    if inputs.accel_grade_coupling_per_s is None:
+        return np.zeros((inputs.accel_t_rel_s.size, 2))
+    return np.ascontiguousarray(inputs.accel_grade_coupling_per_s, dtype=float)
+
+
 def filter_parameters(model: StateModel):
     """(α (3,), B, σ_lf, q_τ, σ_acc²): the model's numbers as the compiled kernels take them."""
     alpha = np.array(model.accel_rw_psd_m2ps5, dtype=float)
@@ -279,6 +290,7 @@ def _forward(model: StateModel, inputs: FilterInputs, differences: str, covarian
         raise ValueError(f"covariance must be 'full' or 'marginal', not {covariance!r}")
     t_acc = np.ascontiguousarray(inputs.accel_t_rel_s, dtype=float)
     z_acc = np.ascontiguousarray(inputs.accel_enu_mps2, dtype=float)
+    coupling = accel_coupling(inputs)
     n = t_acc.size
     gnss_t = inputs.gnss_t_rel_s
     t_prev = float(min(t_acc[0], gnss_t[0]))
@@ -304,7 +316,8 @@ def _forward(model: StateModel, inputs: FilterInputs, differences: str, covarian
             ck_x[p], ck_P[p], ck_t[p] = x, P, t_prev
         a, b, j = start[p], stop[p], gnss[p]
         params = (alpha, piece_rate[p], piece_sigma[p], q_tau)
-        t_prev = _accel_segment(x, P, t_prev, t_acc[a:b], z_acc[a:b], *params, r_var, out_x, out_P, a, no_x, no_P)
+        t_prev = _accel_segment(x, P, t_prev, t_acc[a:b], z_acc[a:b], coupling[a:b], *params, r_var, out_x, out_P,
+                                a, no_x, no_P)
         if j < 0:
             continue
         epoch = inputs.gnss[j]

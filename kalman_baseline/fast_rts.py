@@ -29,8 +29,8 @@ from numba import njit
 
 from phasefusion.model import StateModel
 
-from .fast import (CHUNK_SAMPLES, Checkpoints, _accel_segment, _propagate, _store_covariance, filter_parameters,
-                   forward_filter_checkpointed)
+from .fast import (CHUNK_SAMPLES, Checkpoints, _accel_segment, _propagate, _store_covariance, accel_coupling,
+                   filter_parameters, forward_filter_checkpointed)
 from .filter import FilterResult, forward_filter
 from .inputs import FilterInputs
 from .rts import rts_smooth
@@ -130,7 +130,7 @@ def _rts_step(x, P, dt_next, B, x_pred_next, P_pred_next, xs, Ps, A, L, G, D, DG
 
 
 @njit(cache=True)
-def _backward(ck_x, ck_P, ck_t, start, stop, gnss, piece_sigma, piece_rate, gnss_t, t_acc, z_acc, alpha, q_tau,
+def _backward(ck_x, ck_P, ck_t, start, stop, gnss, piece_sigma, piece_rate, gnss_t, t_acc, z_acc, coupling, alpha, q_tau,
               r_var, forward_x, out_x, out_P, bx, bP, bx_pred, bP_pred):
     """The backward pass over all pieces (the module's steps 1-3); returns max |re-run x - forward x|.
 
@@ -152,8 +152,8 @@ def _backward(ck_x, ck_P, ck_t, start, stop, gnss, piece_sigma, piece_rate, gnss
         m = b - a
         x[:] = ck_x[p]
         P[:, :] = ck_P[p]
-        t_prev = _accel_segment(x, P, ck_t[p], t_acc[a:b], z_acc[a:b], alpha, B, sigma_lf, q_tau, r_var,
-                                bx, bP, 0, bx_pred, bP_pred)
+        t_prev = _accel_segment(x, P, ck_t[p], t_acc[a:b], z_acc[a:b], coupling[a:b], alpha, B, sigma_lf, q_tau,
+                                r_var, bx, bP, 0, bx_pred, bP_pred)
         for k in range(m):
             dt[k] = t_acc[a + k] - (t_acc[a + k - 1] if k > 0 else ck_t[p])  # the Δt the kernel used
             for i in range(12):
@@ -207,7 +207,8 @@ def rts_backward(model: StateModel, inputs: FilterInputs, forward: FilterResult,
     ck = checkpoints
     alpha, _, _, q_tau, r_var = filter_parameters(model)
     mismatch = _backward(ck.x, ck.P, ck.t_rel_s, ck.start, ck.stop, ck.gnss, ck.lf_sigma, ck.lf_rate,
-                         forward.gnss_t_rel_s, t_acc, z_acc, alpha, q_tau, r_var, np.ascontiguousarray(forward.x),
+                         forward.gnss_t_rel_s, t_acc, z_acc, accel_coupling(inputs), alpha, q_tau, r_var,
+                         np.ascontiguousarray(forward.x),
                          out_x, out_P, *buffers)
     if mismatch != 0.0:  # a bug (the kernels are deterministic), not bad input
         raise RuntimeError(f"the RTS pass's re-run left the forward pass by {mismatch:g}: not bit for bit")

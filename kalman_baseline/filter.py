@@ -1,6 +1,7 @@
 """The paper's multi-rate Kalman filter (section 4), plainly written: the reference implementation.
 
-Events in time order: every accelerometer sample (eq. 1, 15) and every GNSS epoch with fixed
+Events in time order: every accelerometer sample (eq. 1, 15; with the road grade's coupling to
+v_u where the inputs carry one) and every GNSS epoch with fixed
 phase differences (eq. 4; single differences with τ in the state, the paper's choice, or double
 differences). Between events the state is propagated with the exact Φ(Δt), Q(Δt) of the shared
 model (eq. 9-16, 18), a_lf's σ that of the interval of GNSS epochs the step lies in
@@ -22,7 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from phasefusion.measurements import ACCEL_H, double_difference, single_difference
+from phasefusion.measurements import accelerometer_h, double_difference, single_difference
 from phasefusion.model import ACC, ACC_LF, CLOCK, N_STATES, POS, VEL, StateModel
 
 from .inputs import FilterInputs, interval_models, interval_of
@@ -117,6 +118,7 @@ def forward_filter(model: StateModel, inputs: FilterInputs, differences: str = "
     t_prev = events[0][0]
     x, P = initial_state(model, inputs, t_prev)
     R_acc = model.accel_sigma_mps2**2 * np.eye(2)
+    coupling = inputs.accel_grade_coupling_per_s  # the grade's gravity through v_u (``inputs``)
     out_t, out_x, out_P, out_status, steps = [], [], [], [], []
     nis, nis_dof, gnss_t = [], [], []
     last_fix = None
@@ -125,7 +127,8 @@ def forward_filter(model: StateModel, inputs: FilterInputs, differences: str = "
         x_pred = Phi @ x  # eq. (9), (11)
         P_pred = Phi @ P @ Phi.T + Q  # eq. (18)
         if kind == 0:
-            H, z_lin, R = ACCEL_H, inputs.accel_enu_mps2[index], R_acc  # linear: z_lin = z
+            H, z_lin, R = accelerometer_h(None if coupling is None else coupling[index]), \
+                inputs.accel_enu_mps2[index], R_acc  # linear: z_lin = z
         else:
             H, z_lin, R = gnss_linearization(model, x_pred, inputs.gnss[index], differences)
         x, P, s = _update(x_pred, P_pred, H, z_lin - H @ x_pred, R)

@@ -11,6 +11,11 @@ file's constant ``theta_deg`` replaces all of this.
 
 An accelerometer whose run file declares its AC coupling (``highpass_hz``) has its low frequencies
 restored first (``phasefusion.accel_restore``), unless [preprocessing] accelerometer = "as-recorded".
+A restored sample then senses the road's grade through the state where the vehicle moves at
+``GRADE_COUPLING_MIN_SPEED_MPS`` or more and the grade is not bridged: its forward axis
+(θ - mounting yaw) takes the coefficient ``accel_restore.grade_coupling`` gives on v_u, the speed
+that of the course's smoothed GNSS velocity. In an outage v_u has no GNSS to hold it (over 8 s its
+random walk reaches metres per second), so there the bridge's grade and its noise stay.
 (The road's grade was once taken from one RTS pass's heights instead of the epoch-wise baselines:
 with the 40 m window along the road that gained 0.007 of smoothed speed coverage on `city` seed 2
 for an extra RTS pass per estimator call, and was dropped.)
@@ -23,7 +28,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from phasefusion.accel_restore import Restoration, RestorationError, restore, smoothed_velocity_enu_mps
+from phasefusion.accel_restore import (
+    GRADE_COUPLING_MIN_SPEED_MPS, Restoration, RestorationError, grade_coupling, restore, smoothed_velocity_enu_mps,
+)
 from phasefusion.errors import PhasefusionError
 from phasefusion.gnss.preprocess import Preprocessed, run_options
 from phasefusion.measurements import rotate_accelerometer
@@ -66,6 +73,8 @@ class FilterInputs:
         bridge_lf_sigma_mps2, bridge_lf_rate_per_s: (g + 1,) per interval of the GNSS epochs
             (``interval_of``), the Gauss-Markov error (σ, B) of the restored force where the road's
             grade is bridged over it (``accel_restore.Bridge``), else 0; None: no bridges.
+        accel_grade_coupling_per_s: (n, 2) each sample's coefficient on v_u (East, North), the
+            grade's gravity taken from the state (``measurements.accelerometer_h``); None: none.
     """
 
     t0_s: float
@@ -78,6 +87,7 @@ class FilterInputs:
     restoration: Restoration | None = None
     bridge_lf_sigma_mps2: np.ndarray | None = None
     bridge_lf_rate_per_s: np.ndarray | None = None
+    accel_grade_coupling_per_s: np.ndarray | None = None
 
     @functools.cached_property
     def gnss_t_rel_s(self) -> np.ndarray:
@@ -93,6 +103,10 @@ class FilterInputs:
             if value is not None and np.shape(value) != (len(self.gnss) + 1,):
                 raise ValueError(f"{name} must hold one value per interval of the GNSS epochs "
                                  f"({len(self.gnss) + 1}), not {np.shape(value)}")
+        coupling = self.accel_grade_coupling_per_s
+        if coupling is not None and (self.accel_enu_mps2 is None or np.shape(coupling) != np.shape(self.accel_enu_mps2)):
+            raise ValueError(f"accel_grade_coupling_per_s must be one row per accelerometer sample "
+                             f"({np.shape(self.accel_enu_mps2)}), not {np.shape(coupling)}")
 
 
 def interval_of(inputs: FilterInputs, t_rel_s) -> np.ndarray:
@@ -192,17 +206,19 @@ def filter_inputs(run: Run, pre: Preprocessed, min_speed_mps: float = MIN_SPEED_
             for a, b, k in zip(starts, stops, epoch[starts]) if satellites[k] >= 4]
     if not gnss:
         raise PhasefusionError(run.path, "no GNSS epoch with fixed ambiguities: nothing to anchor the filter")
-    accel_t = accel_enu = theta = accel_xy = restored = None
+    accel_t = accel_enu = theta = accel_xy = restored = coupling = None
     if run.accel is not None:
         accel_t = run.accel.gps_time_s - pre.t0_s
+        restoring = run.accel_highpass_hz is not None and run_options(run).accelerometer == "restore"
+        if run.theta_deg is None or restoring:
+            course_velocity = smoothed_velocity_enu_mps(t_epoch[good], baseline[good], COURSE_SMOOTHING_S)
         if run.theta_deg is not None:
             theta = np.full(accel_t.shape, np.radians(run.theta_deg))
         else:
-            course_velocity = smoothed_velocity_enu_mps(t_epoch[good], baseline[good], COURSE_SMOOTHING_S)
             theta = course_theta_rad(t_epoch[good], course_velocity, accel_t,
                                      np.radians(run.mounting_yaw_deg), min_speed_mps)
         accel_xy = np.column_stack([run.accel.ax_mps2, run.accel.ay_mps2])
-        if run.accel_highpass_hz is not None and run_options(run).accelerometer == "restore":
+        if restoring:
             try:
                 restored = restore(accel_t, accel_xy[:, 0], accel_xy[:, 1], theta, run.accel_highpass_hz,
                                    np.radians(run.mounting_yaw_deg), t_epoch[good], baseline[good])
@@ -211,8 +227,23 @@ def filter_inputs(run: Run, pre: Preprocessed, min_speed_mps: float = MIN_SPEED_
                                                  f"\"as-recorded\"") from None
             accel_xy = np.column_stack([restored.ax_mps2, restored.ay_mps2])
         accel_enu = np.column_stack(rotate_accelerometer(accel_xy[:, 0], accel_xy[:, 1], theta))
+        if restored is not None:
+            speed = np.interp(accel_t, t_epoch[good], np.hypot(course_velocity[:, 0], course_velocity[:, 1]))
+            coupling, accel_enu = _grade_coupling(accel_t, speed, theta - np.radians(run.mounting_yaw_deg),
+                                                  restored, accel_enu)
     bridge_sigma = bridge_rate = None
     if restored is not None:
         bridge_sigma, bridge_rate = bridges_by_interval(np.array([e.t_rel_s for e in gnss]), restored.bridges)
     return FilterInputs(pre.t0_s, accel_t, accel_enu, theta, tuple(gnss), float(pre.facts["interval_s"]),
-                        accel_xy, restored, bridge_sigma, bridge_rate)
+                        accel_xy, restored, bridge_sigma, bridge_rate, coupling)
+
+
+def _grade_coupling(t_rel_s, speed_mps, forward_rad, restored: Restoration, accel_enu):
+    """(coupling (n, 2), accel_enu (n, 2)) with the grade taken from the state where it can be
+    (module docstring): zero in bridges, the removed force's first-order part added back."""
+    bridged = np.zeros(t_rel_s.size, bool)
+    for bridge in restored.bridges:
+        bridged |= (t_rel_s >= bridge.t_begin_s) & (t_rel_s <= bridge.t_end_s)
+    gain, offset = grade_coupling(restored.grade, np.where(bridged, 0.0, speed_mps), GRADE_COUPLING_MIN_SPEED_MPS)
+    forward = np.column_stack([np.cos(forward_rad), np.sin(forward_rad)])
+    return gain[:, None] * forward, accel_enu + offset[:, None] * forward

@@ -16,6 +16,14 @@ and its force is removed (``grade_force_mps2``). What remains for a_lf is the re
 fits: millimetres per second squared instead of the whole sub-0.2 Hz acceleration, which makes the
 velocity several times more precise and its σ honest (see ``bench/noise_seeds.py``).
 
+The grade from heights is only as good as the heights: 1.5-2e-4 on `paper` drives whose epoch-wise
+heights carry 4.8 mm of noise, a force error of 2e-3 m/s² at 0.3-1 Hz (four times the white noise's
+power there, where GNSS and accelerometer hand over) that no model state described: speed
+covered 0.86 within 2σ on such a drive. Moving, the grade is v_u / |v_h| of the state itself, which
+GNSS and accelerometer both see, so the estimators take it from there (``grade_coupling``): the
+removed force is added back to first order and its coefficient on v_u enters H. Speed coverage on
+`paper` seeds 2 and 3 (900 s) rose from 0.86 / 0.92 to 0.96 / 0.96 (RTS).
+
 Across a GNSS outage the grade is a bridge, not a measurement. ``grade_bridges`` measures how wrong
 such a bridge is on the run's own known road (``bridge_errors``) and turns that into a Gauss-Markov
 error a_lf takes over the outage (``Bridge.lf_sigma_mps2``, ``lf_rate_per_s``; the estimators read
@@ -41,6 +49,9 @@ GRADE_SPACING_M = 0.5  # the distance grid the heights are resampled onto
 GRADE_WINDOW_M = 40.0
 MIN_GRADE_WINDOW_M = 10.0  # a shorter drive takes half its length (20 s of `paper` moves 40 m)
 STOPPED_SPEED_MPS = 0.2  # below this the distance travelled stops growing (velocity noise is ~1 cm/s)
+# above this speed the grade is the state's v_u / |v_h| (``grade_coupling``); at 3 m/s a v_u error of
+# 1 mm/s is 3 mm/s² of force, below it the place's grade from the heights stays
+GRADE_COUPLING_MIN_SPEED_MPS = 3.0
 SPEED_SMOOTHING_S = 1.0
 MIN_FIT_EPOCHS = 20  # the offsets have 8 unknowns with the start position and velocity
 MIN_FIT_SPAN_S = 4.0  # and need time: over 1 s the offset's σ is 0.27 m/s², over 5 s 1e-3 (5 mm positions)
@@ -83,6 +94,7 @@ class Restoration:
         residual_rms_m: RMS of the fit's horizontal position residual (what a_lf is left to carry).
         dropouts: gaps in the accelerometer's samples, each given its own constant.
         bridges: where the grade is bridged, not measured (``Bridge``), with its force's error.
+        grade: (n,) the road's du/ds at each sample, whose force was removed.
     """
 
     ax_mps2: np.ndarray
@@ -93,6 +105,7 @@ class Restoration:
     residual_rms_m: float
     dropouts: int
     bridges: tuple = ()
+    grade: np.ndarray | None = None
 
 
 def restore_dc(t_s: np.ndarray, y_mps2: np.ndarray, corner_hz: float) -> np.ndarray:
@@ -418,6 +431,23 @@ def grade_force_mps2(grade, mounting_yaw_rad: float) -> np.ndarray:
     return np.column_stack([c * forward, -s * forward])  # T(yaw)ᵀ [forward, 0]
 
 
+def grade_coupling(grade, speed_mps, min_speed_mps: float = GRADE_COUPLING_MIN_SPEED_MPS):
+    """How a sample's restored force takes the grade from the state: (gain (n,) 1/s, offset (n,) m/s²).
+
+    The restoration removed g h(x₀), h(x) = sin(atan x), at the heights' grade x₀. With the true
+    grade x = v_u / v (v the horizontal speed), to first order in x - x₀ the forward force that
+    remains is g h'(x₀) (v_u / v - x₀), so a sample whose offset g h'(x₀) x₀ is added back senses
+    gain · v_u along its forward axis, gain = g h'(x₀) / v. Below min_speed_mps both are zero (the
+    heights' grade stays: at a stop v_u says nothing of the slope under the wheels).
+    """
+    grade = np.asarray(grade, float)
+    speed = np.asarray(speed_mps, float)
+    slope = STANDARD_GRAVITY_MPS2 * (1.0 + grade**2) ** -1.5  # g h'(x₀)
+    moving = speed >= min_speed_mps
+    gain = np.where(moving, slope / np.where(moving, speed, 1.0), 0.0)
+    return gain, np.where(moving, slope * grade, 0.0)
+
+
 def _double_integral(x, t):
     return integrate.cumulative_trapezoid(integrate.cumulative_trapezoid(x, t, axis=0, initial=0.0),
                                           t, axis=0, initial=0.0)
@@ -511,4 +541,4 @@ def restore(t_s, ax_mps2, ay_mps2, theta_rad, corner_hz: float, mounting_yaw_rad
     offset = c1 / (2.0 * np.pi * corner_hz)  # c1 = ω_c b, c0 = y(0) - f(0)
     bridges = grade_bridges(gnss_t_s, gnss_enu_m, t_s[0], t_s[-1])
     return Restoration(force[:, 0], force[:, 1], offset, y[0] - c0, float(np.max(np.abs(grade))), rms,
-                       int(dropouts.size), bridges)
+                       int(dropouts.size), bridges, grade)

@@ -16,7 +16,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .frames import elevation_azimuth_rad
-from .model import ACC, ACC_LF, CLOCK, N_STATES, POS, StateModel
+from .model import ACC, ACC_LF, CLOCK, N_STATES, POS, VEL, StateModel
 
 
 class Linearization(NamedTuple):
@@ -49,6 +49,7 @@ ACCEL_H = np.zeros((2, N_STATES))
 ACCEL_H[0, ACC.start] = ACCEL_H[1, ACC.start + 1] = 1.0  # a_e, a_n
 ACCEL_H[0, ACC_LF.start] = ACCEL_H[1, ACC_LF.start + 1] = -1.0  # - a_lf, eq. (15)
 ACCEL_H.setflags(write=False)
+VU = VEL.start + 2  # v_u: the road's grade is v_u / |v_h|, and tilts gravity into the forward axis
 
 
 def rotate_accelerometer(ax_mps2, ay_mps2, theta_rad):
@@ -60,14 +61,32 @@ def rotate_accelerometer(ax_mps2, ay_mps2, theta_rad):
     return c * ax_mps2 - s * ay_mps2, s * ax_mps2 + c * ay_mps2
 
 
-def accelerometer(model: StateModel, x: np.ndarray) -> Linearization:
-    """Rotated accelerometer pair z = [a_e - a_lf_e, a_n - a_lf_n] + v (eq. 1, 15).
+def accelerometer_h(grade_coupling_per_s=None) -> np.ndarray:
+    """H of the rotated accelerometer pair: (2, 12), or (n, 2, 12) for n samples' couplings (n, 2).
 
-    Linear: H is constant. The two axes carry independent white noise of equal σ, so the rotated
-    noise T σ²I Tᵀ = σ²I does not depend on θ.
+    ``grade_coupling_per_s`` is each sample's coefficient on v_u (East, North; 1/s): a restored
+    accelerometer senses the gravity the road's grade tilts into its forward axis, and above a
+    speed the grade is taken from the state itself, du/ds = v_u / |v_h|
+    (``kalman_baseline.inputs``, ``accel_restore.grade_coupling``). None: no such term.
     """
+    if grade_coupling_per_s is None:
+        return ACCEL_H.copy()
+    c = np.asarray(grade_coupling_per_s, float)
+    H = np.broadcast_to(ACCEL_H, c.shape[:-1] + ACCEL_H.shape).copy()
+    H[..., VU] = c
+    return H
+
+
+def accelerometer(model: StateModel, x: np.ndarray, grade_coupling_per_s=None) -> Linearization:
+    """Rotated accelerometer pair z = [a_e - a_lf_e, a_n - a_lf_n] + c v_u + v (eq. 1, 15).
+
+    c: the sample's grade coupling (``accelerometer_h``), zero without one. Linear: H does not
+    depend on x. The two axes carry independent white noise of equal σ, so the rotated noise
+    T σ²I Tᵀ = σ²I does not depend on θ.
+    """
+    H = accelerometer_h(grade_coupling_per_s)
     R = model.accel_sigma_mps2**2 * np.eye(2)
-    return Linearization(ACCEL_H @ x, ACCEL_H.copy(), R)
+    return Linearization(H @ x, H, R)
 
 
 # --- carrier phase and code ---------------------------------------------------------------------

@@ -25,7 +25,7 @@ import numpy as np
 
 from kalman_baseline.filter import initial_state
 from kalman_baseline.inputs import FilterInputs, interval_models, interval_of
-from phasefusion.measurements import ACCEL_H
+from phasefusion.measurements import accelerometer_h
 from phasefusion.model import N_STATES, StateModel
 
 from .factors import PhaseMeasurement, double_difference_factor, single_difference_factor
@@ -74,9 +74,12 @@ def _container(factor: gtsam.JacobianFactor, keys) -> gtsam.LinearContainerFacto
     return gtsam.LinearContainerFactor(factor, zero)
 
 
-def _accel(model, key, z):
+def _accel(model, key, inputs: FilterInputs, index: int):
+    """Accelerometer sample ``index`` on state ``key`` (its grade coupling on v_u included)."""
     W = _whitened(model.accel_sigma_mps2**2 * np.eye(2))
-    return gtsam.JacobianFactor(key, W @ ACCEL_H, W @ z, gtsam.noiseModel.Unit.Create(2))
+    coupling = inputs.accel_grade_coupling_per_s
+    H = accelerometer_h(None if coupling is None else coupling[index])
+    return gtsam.JacobianFactor(key, W @ H, W @ inputs.accel_enu_mps2[index], gtsam.noiseModel.Unit.Create(2))
 
 
 def build_interval_graph(model: StateModel, inputs: FilterInputs, anchor_initial: np.ndarray | None = None,
@@ -113,7 +116,7 @@ def build_interval_graph(model: StateModel, inputs: FilterInputs, anchor_initial
     for j, t in enumerate(anchors):
         initial.insert(A(j), x_init[j])
         if layout.anchor_sample[j] >= 0:
-            graph.add(_container(_accel(model, A(j), inputs.accel_enu_mps2[layout.anchor_sample[j]]), [A(j)]))
+            graph.add(_container(_accel(model, A(j), inputs, int(layout.anchor_sample[j])), [A(j)]))
         epoch = gnss_of.get(float(t))
         if epoch is not None:
             phases = PhaseMeasurement(epoch.sat_ref_enu_m, epoch.sat_rov_enu_m, epoch.z_m, freq=epoch.freq)
@@ -147,7 +150,7 @@ def _gtsam_interval(model, inputs, layout, j, models):
         linear.add(gtsam.JacobianFactor(chain[i], -W @ Phi, chain[i + 1], W, np.zeros(N_STATES),
                                         gtsam.noiseModel.Unit.Create(N_STATES)))
     for key, index in zip(keys, inside):
-        linear.add(_accel(model, key, inputs.accel_enu_mps2[index]))
+        linear.add(_accel(model, key, inputs, int(index)))
     if not keys:
         return None, keys, times[1:-1], inside, gtsam.JacobianFactor(linear)
     ordering = gtsam.Ordering()

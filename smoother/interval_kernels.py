@@ -26,7 +26,10 @@ so mean_i = A_i x_a + B_i x_b + c_i and Cov_i = [A_i B_i] C [A_i B_i]ᵀ + Ω_i 
 
 The state splits into groups no factor couples (by the model: E axis with a_lf_e, N with a_lf_n,
 U, τ; found from the sparsity in ``interval_layout``), so each group's chain is run alone at its
-own small size n_g (arrays padded to the largest; loops run over the n_g real states only). The
+own small size n_g (arrays padded to the largest; loops run over the n_g real states only). A
+restored accelerometer that takes the road's grade from v_u (``kalman_baseline.inputs``) couples
+E, N and U into one group of 11: each sample's row is the group's constant row plus its own
+coefficient on v_u. The
 kernels allocate nothing per sample: every helper writes into a workspace made once per call.
 """
 
@@ -94,13 +97,17 @@ def _givens_fold(R, r, w, beta, n):
 
 
 @njit(cache=True)
-def _accel_update(H, rows, z, m, K, P, fold, Ra, ra, hP, hK, w, n):
-    """Sequential unit-variance updates with the group's whitened accelerometer rows (eq. 15);
-    with ``fold`` each innovation row on a, (h K⁻ a - ν)/√S, goes into (Ra, ra)."""
+def _accel_update(H, rows, z, cw, vu, m, K, P, fold, Ra, ra, hP, hK, w, h, n):
+    """Sequential unit-variance updates with the group's whitened accelerometer rows (eq. 15), each
+    row H[q] plus the sample's whitened grade coupling cw[q] on v_u (group position vu, -1: none);
+    with ``fold`` each innovation row on a, (h K⁻ a - ν)/√S, goes into (Ra, ra). h: a row buffer."""
     for q in rows:
         if q < 0:
             continue
-        h = H[q]
+        for j in range(n):
+            h[j] = H[q, j]
+        if vu >= 0:
+            h[vu] += cw[q]
         S = 1.0
         nu = z[q]
         for j in range(n):
@@ -167,11 +174,11 @@ def _solve_upper_t(L, B, n):
 
 
 @njit(cache=True)
-def _forward(Phi, Q, H, rows, z, first, steps, M, n, fold, Ra, ra, store, m_all, K_all, P_all, vec, mat):
+def _forward(Phi, Q, H, rows, z, cw, vu, first, steps, M, n, fold, Ra, ra, store, m_all, K_all, P_all, vec, mat):
     """The filter conditioned on a over one interval's M samples; returns (m⁻, K⁻, P⁻) at b
     (views into the workspace vec, mat). With ``store`` each sample's filtered m_i, K_i, P_i go
     to m_all, K_all, P_all (recovery); with ``fold`` the innovation rows into (Ra, ra) (factors)."""
-    m, m2, hP, hK, w = vec[0], vec[1], vec[2], vec[3], vec[4]
+    m, m2, hP, hK, w, h = vec[0], vec[1], vec[2], vec[3], vec[4], vec[5]
     K, P, K2, P2, tmp = mat[0], mat[1], mat[2], mat[3], mat[4]
     m[:] = 0.0
     K[:, :] = 0.0
@@ -181,7 +188,7 @@ def _forward(Phi, Q, H, rows, z, first, steps, M, n, fold, Ra, ra, store, m_all,
     for i in range(M):
         _predict(Phi[steps[i]], Q[steps[i]], m, K, P, tmp, m2, K2, P2, n)
         m, m2, K, K2, P, P2 = m2, m, K2, K, P2, P
-        _accel_update(H, rows, z[first + i], m, K, P, fold, Ra, ra, hP, hK, w, n)
+        _accel_update(H, rows, z[first + i], cw[first + i], vu, m, K, P, fold, Ra, ra, hP, hK, w, h, n)
         if store:
             m_all[i, :] = m
             K_all[i, :, :] = K
@@ -191,7 +198,7 @@ def _forward(Phi, Q, H, rows, z, first, steps, M, n, fold, Ra, ra, store, m_all,
 
 
 @njit(cache=True)
-def interval_factors(Phi, Q, H, rows, group_index, z, first, count, step_offset, step_u):
+def interval_factors(Phi, Q, H, rows, group_index, z, cw, vu_pos, first, count, step_offset, step_u):
     """Every interval's factor rows on (a, b) in the 12-state layout.
 
     Args:
@@ -199,7 +206,8 @@ def interval_factors(Phi, Q, H, rows, group_index, z, first, count, step_offset,
         H: (G, h, p) the whitened accelerometer rows on each group's states (in group order);
             rows: (G, h) which of the h rows act on each group (-1: none).
         group_index: (G, p) the 12-state index of each group position (-1: pad).
-        z: (N, h) whitened accelerometer samples; first, count: (I,) each interval's first sample
+        z: (N, h) whitened accelerometer samples; cw: (N, h) their whitened grade couplings on v_u,
+            which sits at position vu_pos[g] of group g (-1: not in it); first, count: (I,) each interval's first sample
             and number of samples; step_offset: (I,) where its M+1 steps start in step_u (S,).
     Returns:
         (Aa, Ab, rhs): (I, 24, 12), (I, 24, 12), (I, 24): ‖Aa a + Ab b - rhs‖² is interval j's
@@ -210,7 +218,7 @@ def interval_factors(Phi, Q, H, rows, group_index, z, first, count, step_offset,
     Aa = np.zeros((n_intervals, 2 * N_STATE, N_STATE))
     Ab = np.zeros((n_intervals, 2 * N_STATE, N_STATE))
     rhs = np.zeros((n_intervals, 2 * N_STATE))
-    vec, mat = np.zeros((5, p)), np.zeros((5, p, p))
+    vec, mat = np.zeros((6, p)), np.zeros((5, p, p))
     Ra, ra, L = np.zeros((p, p)), np.zeros(p), np.zeros((p, p))
     none_m, none_P = np.zeros((0, p)), np.zeros((0, p, p))
     sizes = (group_index >= 0).sum(axis=1)
@@ -221,8 +229,8 @@ def interval_factors(Phi, Q, H, rows, group_index, z, first, count, step_offset,
             n = sizes[g]
             Ra[:, :] = 0.0
             ra[:] = 0.0
-            m_b, K_b, P_b = _forward(Phi[g], Q[g], H[g], rows[g], z, first[j], steps, count[j], n, True, Ra, ra,
-                                     False, none_m, none_P, none_P, vec, mat)
+            m_b, K_b, P_b = _forward(Phi[g], Q[g], H[g], rows[g], z, cw, vu_pos[g], first[j], steps, count[j], n, True,
+                                     Ra, ra, False, none_m, none_P, none_P, vec, mat)
             _cholesky_lower(P_b, L, n)
             W = mat[4]
             W[:, :] = 0.0
@@ -290,7 +298,7 @@ def _backward_step(Phi, Q, m, K, P, A_next, B_next, c_next, O_next, A, B, c, O, 
 
 
 @njit(cache=True)
-def recover_samples(Phi, Q, H, rows, group_index, z, first, count, step_offset, step_u,
+def recover_samples(Phi, Q, H, rows, group_index, z, cw, vu_pos, first, count, step_offset, step_u,
                     x_anchor, P_anchor, cross, pairs, out_x, out_cov):
     """Means and chosen covariance entries of every eliminated sample, written in place.
 
@@ -306,7 +314,7 @@ def recover_samples(Phi, Q, H, rows, group_index, z, first, count, step_offset, 
     m_all, K_all, P_all = np.zeros((M_max, p)), np.zeros((M_max, p, p)), np.zeros((M_max, p, p))
     A_s, B_s, O_s = np.zeros((G, M_max, p, p)), np.zeros((G, M_max, p, p)), np.zeros((G, M_max, p, p))
     c_s = np.zeros((G, M_max, p))
-    vec, mat = np.zeros((5, p)), np.zeros((7, p, p))
+    vec, mat = np.zeros((6, p)), np.zeros((7, p, p))
     zero_m, zero_v, eye = np.zeros((p, p)), np.zeros(p), np.eye(p)
     no_R, no_r = np.zeros((0, 0)), np.zeros(0)
     sizes = (group_index >= 0).sum(axis=1)
@@ -327,7 +335,7 @@ def recover_samples(Phi, Q, H, rows, group_index, z, first, count, step_offset, 
         steps = step_u[step_offset[j]:step_offset[j] + M + 1]
         for g in range(G):
             n = sizes[g]
-            _forward(Phi[g], Q[g], H[g], rows[g], z, first[j], steps, M, n, False, no_R, no_r, True,
+            _forward(Phi[g], Q[g], H[g], rows[g], z, cw, vu_pos[g], first[j], steps, M, n, False, no_R, no_r, True,
                      m_all, K_all, P_all, vec, mat)
             for i in range(M - 1, -1, -1):  # s_{M+1} = b: A = 0, B = I, c = 0, Ω = 0
                 last = i == M - 1

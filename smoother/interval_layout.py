@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from kalman_baseline.inputs import FilterInputs, interval_models, interval_of
-from phasefusion.measurements import ACCEL_H
+from phasefusion.measurements import ACCEL_H, VU
 from phasefusion.model import N_STATES, StateModel
 
 SAME_TIME_S = 1e-9
@@ -79,16 +79,19 @@ def interval_layout(inputs: FilterInputs) -> IntervalLayout:
                           dt_unique_s, unique_interval)
 
 
-def state_groups(model: StateModel) -> list[list[int]]:
+def state_groups(model: StateModel, grade_coupled: bool = False) -> list[list[int]]:
     """The states split into groups that no process or accelerometer factor couples.
 
     Connected components of the sparsity of Φ, Q (at a generic Δt) and each accelerometer row:
-    for the paper's model E with a_lf_e, N with a_lf_n, U, and τ.
+    for the paper's model E with a_lf_e, N with a_lf_n, U, and τ; with the road's grade coupled
+    (``grade_coupled``: rows with a coefficient on v_u) E, N and U are one group, and τ.
     """
     Phi, Q = model.discretize(0.37)
     linked = (Phi != 0) | (Q != 0)
     for row in ACCEL_H:
         on = np.flatnonzero(row)
+        if grade_coupled:
+            on = np.r_[on, VU]
         linked[np.ix_(on, on)] = True
     linked |= linked.T
     group = np.arange(N_STATES)
@@ -107,17 +110,21 @@ class IntervalAlgebra:
     rows: np.ndarray
     group_index: np.ndarray
     z: np.ndarray
+    coupling: np.ndarray
+    vu_pos: np.ndarray
     layout: IntervalLayout
 
     def kernel_arguments(self):
         lay = self.layout
-        return (self.Phi, self.Q, self.H, self.rows, self.group_index, self.z, lay.first, lay.count,
-                lay.step_offset, lay.step_u)
+        return (self.Phi, self.Q, self.H, self.rows, self.group_index, self.z, self.coupling, self.vu_pos,
+                lay.first, lay.count, lay.step_offset, lay.step_u)
 
 
 def interval_algebra(model: StateModel, inputs: FilterInputs, layout: IntervalLayout) -> IntervalAlgebra:
-    """Per state group: Φ, Q at every distinct Δt, the whitened accelerometer rows (eq. 15), the samples."""
-    groups = state_groups(model)
+    """Per state group: Φ, Q at every distinct Δt, the whitened accelerometer rows (eq. 15), the samples
+    and their whitened grade couplings (zeros where the inputs have none)."""
+    coupled = inputs.accel_grade_coupling_per_s is not None
+    groups = state_groups(model, coupled)
     p = max(len(g) for g in groups)
     G, U = len(groups), layout.dt_unique_s.size
     W = np.linalg.inv(np.linalg.cholesky(model.accel_sigma_mps2**2 * np.eye(2)))
@@ -131,6 +138,7 @@ def interval_algebra(model: StateModel, inputs: FilterInputs, layout: IntervalLa
     H = np.zeros((G, H_w.shape[0], p))
     rows = np.full((G, H_w.shape[0]), -1)
     group_index = np.full((G, p), -1)
+    vu_pos = np.full(G, -1)
     for g, states in enumerate(groups):
         k = len(states)
         group_index[g, :k] = states
@@ -139,6 +147,10 @@ def interval_algebra(model: StateModel, inputs: FilterInputs, layout: IntervalLa
         H[g, :, :k] = H_w[:, states]
         on = np.flatnonzero(np.any(H_w[:, states] != 0, axis=1))
         rows[g, :on.size] = on
+        if coupled and VU in states:
+            vu_pos[g] = states.index(VU)
     accel = inputs.accel_enu_mps2 if inputs.accel_enu_mps2 is not None else np.empty((0, 2))
     z = np.ascontiguousarray(accel @ W.T)
-    return IntervalAlgebra(np.ascontiguousarray(Phi), np.ascontiguousarray(Q), H, rows, group_index, z, layout)
+    coupling = np.ascontiguousarray(inputs.accel_grade_coupling_per_s @ W.T) if coupled else np.zeros_like(z)
+    return IntervalAlgebra(np.ascontiguousarray(Phi), np.ascontiguousarray(Q), H, rows, group_index, z, coupling,
+                           vu_pos, layout)

@@ -8,7 +8,8 @@ from scipy import signal
 
 from eval.metrics import truth_at
 from kalman_baseline.inputs import filter_inputs
-from phasefusion.accel_restore import (GRADE_SPACING_M, STANDARD_GRAVITY_MPS2, bridge_errors, fit_offsets,
+from phasefusion.accel_restore import (GRADE_COUPLING_MIN_SPEED_MPS, GRADE_SPACING_M, STANDARD_GRAVITY_MPS2,
+                                      bridge_errors, fit_offsets, grade_coupling,
                                        pinned_velocity_error,
                                        grade_force_mps2, restore_dc, road_grade)
 from phasefusion.errors import PhasefusionError
@@ -29,6 +30,7 @@ ATOL_OFFSET_MPS2 = 1e-3  # the fitted output offset against the simulated one (m
 MAX_RESIDUAL_MPS2 = 0.01  # the restored run's error below 1 Hz (measured 0.0019), against the
 MIN_RAW_MPS2 = 0.1  # ... the as-recorded sensor's, which misses everything below 0.2 Hz (0.59)
 ATOL_EXACT_BRIDGE = 1e-12  # a cubic Hermite reproduces a quadratic road exactly
+ATOL_COUPLING_MPS2 = 1e-5  # first order in the grade's error: g h''(x₀)/2 δx², 3e-7 at δx = 2e-3 (5 % grade)
 RTOL_BRIDGE = 0.01  # windows and points subsampled against every one (measured 1e-5 on the quadratic, 6e-4 wavy)
 RTOL_BRIDGE_LENGTH = 0.02  # the ends' speeds from a 1 s Savitzky-Golay fit of exact positions
 RTOL_PINNED = 1e-6  # the exact steps against midpoint sums of 8000 white increments (measured 1.4e-7)
@@ -121,7 +123,7 @@ def test_restored_city_drive_leaves_a_lf_a_few_millimetres_per_second_squared(ci
     truth = truth_at(run.truth, inputs.t0_s + inputs.accel_t_rel_s)
     true_enu = truth[["ae_mps2", "an_mps2"]].to_numpy()
     b, a = signal.butter(2, 1.0, fs=RATE_HZ)  # the low frequencies a_lf stands for, sensor noise off
-    restored = signal.filtfilt(b, a, inputs.accel_enu_mps2 - true_enu, axis=0)
+    restored = signal.filtfilt(b, a, inputs.accel_enu_mps2 - _sensed(inputs, truth), axis=0)
     raw = signal.filtfilt(b, a, np.column_stack(rotate_accelerometer(
         run.accel.ax_mps2, run.accel.ay_mps2, inputs.theta_rad)) - true_enu, axis=0)
     inner = slice(2000, -2000)  # filtfilt's own edges
@@ -168,10 +170,32 @@ def test_a_run_too_short_to_restore_says_so_and_how_to_go_on(tmp_path_factory):
         filter_inputs(run, preprocess(run))
 
 
+def _sensed(inputs, truth):
+    """What the estimators' model says the samples sense of the true motion: a + c v_u (eq. 15 and
+    the grade's coupling), a_lf and noise aside."""
+    sensed = truth[["ae_mps2", "an_mps2"]].to_numpy()
+    if inputs.accel_grade_coupling_per_s is not None:
+        sensed = sensed + inputs.accel_grade_coupling_per_s * truth[["vu_mps"]].to_numpy()
+    return sensed
+
+
+def test_grade_coupling_is_the_removed_force_to_first_order():
+    """The force the restoration removed at the heights' grade x₀, g sin(atan x₀), against the true
+    grade's x = v_u / v: added back by the offset, what is left is gain · v_u."""
+    x0 = np.array([0.05, -0.03, 0.0, 0.05])
+    x = x0 + np.array([2e-3, -2e-3, 1e-3, 2e-3])
+    v = np.array([20.0, 8.0, 30.0, 0.5 * GRADE_COUPLING_MIN_SPEED_MPS])  # the last too slow to couple
+    h = lambda g: g / np.sqrt(1.0 + g**2)  # noqa: E731
+    gain, offset = grade_coupling(x0, v)
+    left = STANDARD_GRAVITY_MPS2 * (h(x) - h(x0)) + offset  # the restored forward force, grade's part
+    np.testing.assert_allclose(left[:3], gain[:3] * x[:3] * v[:3], atol=ATOL_COUPLING_MPS2)
+    assert gain[3] == 0.0 and offset[3] == 0.0
+
+
 def _low_frequency_error(inputs, run):
     truth = truth_at(run.truth, inputs.t0_s + inputs.accel_t_rel_s)
     b, a = signal.butter(2, 1.0, fs=RATE_HZ)
-    error = signal.filtfilt(b, a, inputs.accel_enu_mps2 - truth[["ae_mps2", "an_mps2"]].to_numpy(), axis=0)
+    error = signal.filtfilt(b, a, inputs.accel_enu_mps2 - _sensed(inputs, truth), axis=0)
     return np.sqrt(np.mean(error[2000:-2000] ** 2))
 
 

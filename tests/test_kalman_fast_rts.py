@@ -50,8 +50,10 @@ def _window(inputs: FilterInputs, start_s, stop_s, gap_s=None):
     keep = (inputs.accel_t_rel_s >= start_s) & (inputs.accel_t_rel_s < stop_s)
     gnss = tuple(g for g in inputs.gnss if start_s <= g.t_rel_s < stop_s
                  and not (gap_s is not None and gap_s[0] <= g.t_rel_s < gap_s[1]))
+    coupling = inputs.accel_grade_coupling_per_s
     return FilterInputs(inputs.t0_s, inputs.accel_t_rel_s[keep], inputs.accel_enu_mps2[keep], inputs.theta_rad[keep],
-                        gnss, inputs.gnss_interval_s)
+                        gnss, inputs.gnss_interval_s,
+                        accel_grade_coupling_per_s=None if coupling is None else coupling[keep])
 
 
 def _bridged(inputs: FilterInputs, gap_s, sigma_mps2, rate_per_s=None):
@@ -185,7 +187,8 @@ def test_gnss_epochs_after_the_last_accelerometer_sample(clean_inputs):
     window = _window(inputs, 12.0, 14.0)
     keep = window.accel_t_rel_s < 13.0  # the accelerometer stops a second before the GNSS
     window = dataclasses.replace(window, accel_t_rel_s=window.accel_t_rel_s[keep],
-                                 accel_enu_mps2=window.accel_enu_mps2[keep], theta_rad=window.theta_rad[keep])
+                                 accel_enu_mps2=window.accel_enu_mps2[keep], theta_rad=window.theta_rad[keep],
+                                 accel_grade_coupling_per_s=window.accel_grade_coupling_per_s[keep])
     x_plain, P_plain = rts_smooth(forward_filter(model, window, keep_steps=True))
     _, x_s, P_s = rts_smooth_fast(model, window, covariance="full")
     assert np.abs(x_s[:, :3] - x_plain[:, :3]).max() < ATOL_MEAN_SD_M

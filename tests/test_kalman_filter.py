@@ -45,7 +45,11 @@ def _window(inputs: FilterInputs, start_s, stop_s):
     keep = (inputs.accel_t_rel_s >= start_s) & (inputs.accel_t_rel_s < stop_s)
     gnss = tuple(g for g in inputs.gnss if start_s <= g.t_rel_s < stop_s)
     return FilterInputs(inputs.t0_s, inputs.accel_t_rel_s[keep], inputs.accel_enu_mps2[keep], inputs.theta_rad[keep],
-                        gnss, inputs.gnss_interval_s)
+                        gnss, inputs.gnss_interval_s, accel_grade_coupling_per_s=_rows(inputs.accel_grade_coupling_per_s, keep))
+
+
+def _rows(array, keep):
+    return None if array is None else array[keep]
 
 
 def _dense_system(result, x0, P0):
@@ -86,12 +90,15 @@ def _dense_correction(A, b, x):
 
 def _decimated(inputs: FilterInputs, factor: int):
     return FilterInputs(inputs.t0_s, inputs.accel_t_rel_s[::factor], inputs.accel_enu_mps2[::factor],
-                        inputs.theta_rad[::factor], inputs.gnss[::4], inputs.gnss_interval_s * 4)
+                        inputs.theta_rad[::factor], inputs.gnss[::4], inputs.gnss_interval_s * 4,
+                        accel_grade_coupling_per_s=_rows(inputs.accel_grade_coupling_per_s, slice(None, None, factor)))
 
 
 @pytest.mark.parametrize("start_s, stop_s, factor", [
     (5.0, 5.12, 1),  # 1 kHz: 120 accelerometer samples and 3 GNSS epochs
     (5.0, 7.0, 50),  # accelerometer at 20 Hz, GNSS at 5 Hz: larger steps, the same algebra
+    (17.0, 17.12, 1),  # moving at 3 m/s and more: the road's grade coupled to v_u (GRADE_COUPLING_MIN_SPEED_MPS)
+    (17.0, 19.0, 50),
 ])
 def test_rts_equals_the_dense_solve(short_drive, start_s, stop_s, factor):
     """DESIGN.md invariant 1 on the filter's own linearisation: RTS = dense least squares."""
