@@ -49,6 +49,7 @@ MAX_ALPHA_LAGS_WINDOWS = 8  # lags looked at: up to 1/B, within eight and sixtee
 MIN_ALPHA_LAGS_WINDOWS = 4  # and fitted up to Q̂'s peak, at least four windows (2 s)
 N_LAGS = 40
 MAX_GM_LAG_FRACTION = 0.1  # autocorrelation lags up to a tenth of the run
+UNDETECTED_LF_TIME_S = 90.0  # 1/B of an a_lf below the detection limit: the longest lag of a 15-minute run
 
 
 @dataclass(frozen=True)
@@ -137,8 +138,11 @@ def gauss_markov_parameters(lags_s, r, support: int, n: int) -> tuple[float, flo
     and B can be no faster than it. Past it R̂ of white-ish noise scatters with a standard error
     √(Σ_|j|<support R̂(j)² / n) (Bartlett); where the fitted R at the first lag used is below twice
     that (an accelerometer whose low frequencies were restored, ``phasefusion.accel_restore``),
-    σ² is set to twice the standard error, the largest a_lf the data could hide, and 1/B to the
-    longest lag looked at.
+    σ² is set to twice the standard error, the largest a_lf the data could hide, and 1/B to
+    ``UNDETECTED_LF_TIME_S``: a hidden a_lf shows no time constant, and the run's longest lag (a
+    tenth of it) made a short run's fast and its driving noise 2Bσ² grow as T^-1.5, which swamped
+    the band where GNSS and accelerometer hand over (`crash`, 60 s, 1/B = 6 s: smoothed speed
+    covered 0.98-0.99 within 2σ; with 90 s 0.95-0.97, and city 300 s 0.96-0.97).
     """
     min_lag_s = lags_s[support]
     B, var = fit_gauss_markov(lags_s, r, min_lag_s=min_lag_s, max_rate_per_s=1.0 / min_lag_s)
@@ -147,7 +151,7 @@ def gauss_markov_parameters(lags_s, r, support: int, n: int) -> tuple[float, flo
         B, var = fit_gauss_markov(lags_s[keep], r[keep], min_lag_s=min_lag_s, max_rate_per_s=1.0 / min_lag_s)
     standard_error = np.sqrt((r[0] ** 2 + 2.0 * np.sum(r[1:support] ** 2)) / n)
     if var * np.exp(-B * min_lag_s) < 2.0 * standard_error:
-        return 1.0 / lags_s[-1], 2.0 * standard_error
+        return 1.0 / UNDETECTED_LF_TIME_S, 2.0 * standard_error
     return B, var
 
 
@@ -253,20 +257,35 @@ def identify_run(run, pre: Preprocessed) -> Tuning:
     from kalman_baseline.inputs import filter_inputs  # θ: course over ground + mounting yaw, or theta_deg
 
     inputs = filter_inputs(run, pre)
+    grade_offset = None
+    if inputs.accel_grade_coupling_per_s is not None:  # what the filter adds back of the heights' grade
+        grade_offset = inputs.accel_enu_mps2 - np.column_stack(rotate_accelerometer(
+            inputs.accel_xy_mps2[:, 0], inputs.accel_xy_mps2[:, 1], inputs.theta_rad))
     return identify(pre, inputs.accel_t_rel_s, inputs.accel_xy_mps2[:, 0], inputs.accel_xy_mps2[:, 1],
-                    inputs.theta_rad)
+                    inputs.theta_rad, inputs.accel_grade_coupling_per_s, grade_offset)
 
 
-def identify(pre: Preprocessed, accel_t_rel_s, ax_mps2, ay_mps2, theta_rad) -> Tuning:
+def identify(pre: Preprocessed, accel_t_rel_s, ax_mps2, ay_mps2, theta_rad, grade_coupling_per_s=None,
+             grade_offset_enu_mps2=None) -> Tuning:
     """Identify α (per axis), B, σ_lf, the phase noise and the accelerometer noise of a run.
 
     Args:
         pre: the preprocessed GNSS (its fixed epoch-wise baselines give the GNSS-only acceleration).
         accel_t_rel_s, ax_mps2, ay_mps2: the accelerometer samples (times relative to pre.t0_s).
         theta_rad: θ of eq. (1) at each sample.
+        grade_coupling_per_s, grade_offset_enu_mps2: (n, 2) each, where the estimators take the
+            road's grade from v_u (``kalman_baseline.inputs``): the accelerometer is then compared
+            as they model it, z - c v_u with v_u the GNSS-only one, so that a_lf is not also made
+            to carry the heights' grade error that v_u now carries.
     """
     t_g, a_g, dt_g = gnss_acceleration(pre)
     a_e, a_n = rotate_accelerometer(ax_mps2, ay_mps2, theta_rad)
+    if grade_coupling_per_s is not None:
+        epochs = pre.epochs[pre.epochs.fixed]
+        t_u, v_u, _ = savgol_on_grid(epochs.t_rel_s.to_numpy(), epochs.u_m.to_numpy(), SAVGOL_WINDOW_S, 1)
+        v_u = np.nan_to_num(np.interp(accel_t_rel_s, t_u, v_u))  # an outage: no coupling there anyway
+        a_e = a_e + grade_offset_enu_mps2[:, 0] - grade_coupling_per_s[:, 0] * v_u
+        a_n = a_n + grade_offset_enu_mps2[:, 1] - grade_coupling_per_s[:, 1] * v_u
     dt_a = float(np.median(np.diff(accel_t_rel_s)))
     # GNSS-only minus accelerometer through the very same filter: the accelerometer is integrated
     # twice into a position-like signal, and the Savitzky-Golay second derivative is taken of

@@ -36,18 +36,17 @@ TWENTY = 20
 # still for its first 10 s, so 20 s is the shortest with driving in it (to 100 km/h, then braking).
 TWENTY_DURATION_S = {"model": 10.0, "paper": 20.0}
 ESTIMATORS = ("filter", "batch")
-# paper runs with the model tuned once on a calibration drive (paper seed 100, 900 s), as a user would
+# paper runs with one model for all, as a user would: the median of tune on paper seeds 100-104 (900 s)
 PAPER_MODEL = Path(mc.__file__).with_name("models") / "paper.toml"
 PAPER_XFAIL = pytest.mark.xfail(strict=True, reason=(
-    "paper, 20 × 20 s, model calibrated on paper seed 100 with the accelerometer restored, the "
-    "ionosphere fitted with the code prior and L2's phase noise apart from L1's (measured 2026-12-14): "
-    "horizontal position and speed are inside the band for both (filter e/n 0.959/0.959, speed 0.964; "
-    "batch 0.964/0.941, 0.948; NEES position 2.72 [2.89, 3.11] and 2.88 [2.79, 3.21]), the velocity is "
-    "not: ve/vn 0.981/0.986 and 0.976/0.967, vu 0.997 and 0.996, NEES velocity 1.83 [2.88, 3.12] and "
-    "2.06 [2.84, 3.16]. The vertical has no accelerometer, and a random-walk acceleration on a smooth road "
-    "profile makes σ(v_u) too large (60 s runs: vu coverage 0.996 smoothed, 0.899 filtered); half of each "
-    "20 s run stands still, where the horizontal velocity's σ from the Gauss-Markov a_lf is more than "
-    "its error"))
+    "paper, 20 × 20 s, model the median of tune on paper seeds 100-104 with the accelerometer restored "
+    "and the road's grade coupled to v_u (measured 2026-12-14): horizontal position is inside the band "
+    "for both (filter e/n 0.949/0.951, batch 0.956/0.934; NEES position 2.90 [2.89, 3.11] and 3.07 "
+    "[2.70, 3.31]), speed for the batch (0.967) and a hair above it for the filter (0.974, band "
+    "0.93-0.97); the velocity is not: ve/vn 0.972/0.978 and 0.966/0.962, vu 0.996 and 0.995, NEES "
+    "velocity 2.05 [2.88, 3.12] and 2.26 [2.86, 3.14]. The vertical has no accelerometer of its own, and "
+    "a random-walk acceleration on a smooth road profile makes σ(v_u) too large; half of each 20 s run "
+    "stands still, where the horizontal velocity's σ from the Gauss-Markov a_lf is more than its error"))
 
 
 def _result_text(out, seed):
