@@ -11,8 +11,8 @@ file's constant ``theta_deg`` replaces all of this.
 
 An accelerometer whose run file declares its AC coupling (``highpass_hz``) has its low frequencies
 restored first (``phasefusion.accel_restore``), unless [preprocessing] accelerometer = "as-recorded".
-A restored sample then senses the road's grade through the state where the vehicle moves at
-``GRADE_COUPLING_MIN_SPEED_MPS`` or more and the grade is not bridged: its forward axis
+A restored sample then senses the road's grade through the state where the vehicle moves (blended
+in between the two ``GRADE_COUPLING_SPEEDS_MPS``) and the grade is not bridged: its forward axis
 (θ - mounting yaw) takes the coefficient ``accel_restore.grade_coupling`` gives on v_u, the speed
 that of the course's smoothed GNSS velocity. In an outage v_u has no GNSS to hold it (over 8 s its
 random walk reaches metres per second), so there the bridge's grade and its noise stay.
@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from phasefusion.accel_restore import (
-    GRADE_COUPLING_MIN_SPEED_MPS, Restoration, RestorationError, grade_coupling, restore, smoothed_velocity_enu_mps,
+    GRADE_COUPLING_SPEEDS_MPS, Restoration, RestorationError, grade_coupling, restore, smoothed_velocity_enu_mps,
 )
 from phasefusion.errors import PhasefusionError
 from phasefusion.gnss.preprocess import Preprocessed, run_options
@@ -244,6 +244,6 @@ def _grade_coupling(t_rel_s, speed_mps, forward_rad, restored: Restoration, acce
     bridged = np.zeros(t_rel_s.size, bool)
     for bridge in restored.bridges:
         bridged |= (t_rel_s >= bridge.t_begin_s) & (t_rel_s <= bridge.t_end_s)
-    gain, offset = grade_coupling(restored.grade, np.where(bridged, 0.0, speed_mps), GRADE_COUPLING_MIN_SPEED_MPS)
+    gain, offset = grade_coupling(restored.grade, np.where(bridged, 0.0, speed_mps), GRADE_COUPLING_SPEEDS_MPS)
     forward = np.column_stack([np.cos(forward_rad), np.sin(forward_rad)])
     return gain[:, None] * forward, accel_enu + offset[:, None] * forward

@@ -21,8 +21,9 @@ heights carry 4.8 mm of noise, a force error of 2e-3 m/s² at 0.3-1 Hz (four tim
 power there, where GNSS and accelerometer hand over) that no model state described: speed
 covered 0.86 within 2σ on such a drive. Moving, the grade is v_u / |v_h| of the state itself, which
 GNSS and accelerometer both see, so the estimators take it from there (``grade_coupling``): the
-removed force is added back to first order and its coefficient on v_u enters H. Speed coverage on
-`paper` seeds 2 and 3 (900 s) rose from 0.86 / 0.92 to 0.96 / 0.96 (RTS).
+removed force is added back to first order and its coefficient on v_u enters H (blended in with
+speed, ``GRADE_COUPLING_SPEEDS_MPS``). Speed coverage on `paper` seeds 2 and 3 (900 s) rose from
+0.86 / 0.92 to 0.95-0.96 (RTS).
 
 Across a GNSS outage the grade is a bridge, not a measurement. ``grade_bridges`` measures how wrong
 such a bridge is on the run's own known road (``bridge_errors``) and turns that into a Gauss-Markov
@@ -49,9 +50,14 @@ GRADE_SPACING_M = 0.5  # the distance grid the heights are resampled onto
 GRADE_WINDOW_M = 40.0
 MIN_GRADE_WINDOW_M = 10.0  # a shorter drive takes half its length (20 s of `paper` moves 40 m)
 STOPPED_SPEED_MPS = 0.2  # below this the distance travelled stops growing (velocity noise is ~1 cm/s)
-# above this speed the grade is the state's v_u / |v_h| (``grade_coupling``); at 3 m/s a v_u error of
-# 1 mm/s is 3 mm/s² of force, below it the place's grade from the heights stays
-GRADE_COUPLING_MIN_SPEED_MPS = 3.0
+# the grade from the heights alone below the first speed, from the state's v_u / |v_h| alone above the
+# second, blended linearly between (``grade_coupling``). Slow, the heights' grade error changes slowly,
+# below the band where GNSS and accelerometer hand over, and a_lf takes it, while v_u's σ of a few mm/s
+# over a small |v_h| is the larger grade error (coupled from 3 m/s, the filter's speed U95 jumped
+# sixfold there on the demo drive); fast, the heights' error falls into that band. RTS speed coverage
+# on `paper` seeds 2 / 3 (900 s): 0.957 / 0.959 coupled from 3 m/s, 0.954 / 0.958 with this blend,
+# whose speed RMS is 0.0014 / 0.0014 km/h against 0.0017 / 0.0013
+GRADE_COUPLING_SPEEDS_MPS = (5.0, 15.0)
 SPEED_SMOOTHING_S = 1.0
 MIN_FIT_EPOCHS = 20  # the offsets have 8 unknowns with the start position and velocity
 MIN_FIT_SPAN_S = 4.0  # and need time: over 1 s the offset's σ is 0.27 m/s², over 5 s 1e-3 (5 mm positions)
@@ -431,21 +437,24 @@ def grade_force_mps2(grade, mounting_yaw_rad: float) -> np.ndarray:
     return np.column_stack([c * forward, -s * forward])  # T(yaw)ᵀ [forward, 0]
 
 
-def grade_coupling(grade, speed_mps, min_speed_mps: float = GRADE_COUPLING_MIN_SPEED_MPS):
+def grade_coupling(grade, speed_mps, speeds_mps=GRADE_COUPLING_SPEEDS_MPS):
     """How a sample's restored force takes the grade from the state: (gain (n,) 1/s, offset (n,) m/s²).
 
     The restoration removed g h(x₀), h(x) = sin(atan x), at the heights' grade x₀. With the true
     grade x = v_u / v (v the horizontal speed), to first order in x - x₀ the forward force that
-    remains is g h'(x₀) (v_u / v - x₀), so a sample whose offset g h'(x₀) x₀ is added back senses
-    gain · v_u along its forward axis, gain = g h'(x₀) / v. Below min_speed_mps both are zero (the
-    heights' grade stays: at a stop v_u says nothing of the slope under the wheels).
+    remains is g h'(x₀) (v_u / v - x₀). A weight w of it is taken from the state: the sample gets
+    the offset w g h'(x₀) x₀ added back and senses gain · v_u along its forward axis,
+    gain = w g h'(x₀) / v, leaving (1 - w) of the heights' grade error. w rises linearly from 0 at
+    speeds_mps[0] to 1 at speeds_mps[1] (``GRADE_COUPLING_SPEEDS_MPS``); at a stop v_u says nothing
+    of the slope under the wheels.
     """
     grade = np.asarray(grade, float)
     speed = np.asarray(speed_mps, float)
     slope = STANDARD_GRAVITY_MPS2 * (1.0 + grade**2) ** -1.5  # g h'(x₀)
-    moving = speed >= min_speed_mps
-    gain = np.where(moving, slope / np.where(moving, speed, 1.0), 0.0)
-    return gain, np.where(moving, slope * grade, 0.0)
+    low, high = speeds_mps
+    weight = np.clip((speed - low) / (high - low), 0.0, 1.0)
+    gain = np.where(weight > 0, weight * slope / np.where(weight > 0, speed, 1.0), 0.0)
+    return gain, weight * slope * grade
 
 
 def _double_integral(x, t):

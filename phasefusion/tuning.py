@@ -49,7 +49,6 @@ MAX_ALPHA_LAGS_WINDOWS = 8  # lags looked at: up to 1/B, within eight and sixtee
 MIN_ALPHA_LAGS_WINDOWS = 4  # and fitted up to Q̂'s peak, at least four windows (2 s)
 N_LAGS = 40
 MAX_GM_LAG_FRACTION = 0.1  # autocorrelation lags up to a tenth of the run
-UNDETECTED_LF_TIME_S = 90.0  # 1/B of an a_lf below the detection limit: the longest lag of a 15-minute run
 
 
 @dataclass(frozen=True)
@@ -138,11 +137,11 @@ def gauss_markov_parameters(lags_s, r, support: int, n: int) -> tuple[float, flo
     and B can be no faster than it. Past it R̂ of white-ish noise scatters with a standard error
     √(Σ_|j|<support R̂(j)² / n) (Bartlett); where the fitted R at the first lag used is below twice
     that (an accelerometer whose low frequencies were restored, ``phasefusion.accel_restore``),
-    σ² is set to twice the standard error, the largest a_lf the data could hide, and 1/B to
-    ``UNDETECTED_LF_TIME_S``: a hidden a_lf shows no time constant, and the run's longest lag (a
-    tenth of it) made a short run's fast and its driving noise 2Bσ² grow as T^-1.5, which swamped
-    the band where GNSS and accelerometer hand over (`crash`, 60 s, 1/B = 6 s: smoothed speed
-    covered 0.98-0.99 within 2σ; with 90 s 0.95-0.97, and city 300 s 0.96-0.97).
+    σ² is set to twice the standard error, the largest a_lf the data could hide, and 1/B to the
+    longest lag looked at. (A fixed 1/B of 90 s instead, the longest lag of a 15-minute run, brought
+    `crash` (60 s) from 0.98-0.99 smoothed speed coverage to 0.95-0.97, but inside the 8 s outage of
+    `outage` seed 13 (40 s) it left the smoother 16.8 cm off, with e / n / speed coverage
+    0.99 / 0.39 / 0.57, against 6.0 cm and 1.00 with a tenth of the run: ``bench/outage_gap.py``.)
     """
     min_lag_s = lags_s[support]
     B, var = fit_gauss_markov(lags_s, r, min_lag_s=min_lag_s, max_rate_per_s=1.0 / min_lag_s)
@@ -151,7 +150,7 @@ def gauss_markov_parameters(lags_s, r, support: int, n: int) -> tuple[float, flo
         B, var = fit_gauss_markov(lags_s[keep], r[keep], min_lag_s=min_lag_s, max_rate_per_s=1.0 / min_lag_s)
     standard_error = np.sqrt((r[0] ** 2 + 2.0 * np.sum(r[1:support] ** 2)) / n)
     if var * np.exp(-B * min_lag_s) < 2.0 * standard_error:
-        return 1.0 / UNDETECTED_LF_TIME_S, 2.0 * standard_error
+        return 1.0 / lags_s[-1], 2.0 * standard_error
     return B, var
 
 

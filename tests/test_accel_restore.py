@@ -8,7 +8,7 @@ from scipy import signal
 
 from eval.metrics import truth_at
 from kalman_baseline.inputs import filter_inputs
-from phasefusion.accel_restore import (GRADE_COUPLING_MIN_SPEED_MPS, GRADE_SPACING_M, STANDARD_GRAVITY_MPS2,
+from phasefusion.accel_restore import (GRADE_COUPLING_SPEEDS_MPS, GRADE_SPACING_M, STANDARD_GRAVITY_MPS2,
                                       bridge_errors, fit_offsets, grade_coupling,
                                        pinned_velocity_error,
                                        grade_force_mps2, restore_dc, road_grade)
@@ -181,15 +181,19 @@ def _sensed(inputs, truth):
 
 def test_grade_coupling_is_the_removed_force_to_first_order():
     """The force the restoration removed at the heights' grade x₀, g sin(atan x₀), against the true
-    grade's x = v_u / v: added back by the offset, what is left is gain · v_u."""
-    x0 = np.array([0.05, -0.03, 0.0, 0.05])
-    x = x0 + np.array([2e-3, -2e-3, 1e-3, 2e-3])
-    v = np.array([20.0, 8.0, 30.0, 0.5 * GRADE_COUPLING_MIN_SPEED_MPS])  # the last too slow to couple
+    grade's x = v_u / v: added back by the offset, what is left is gain · v_u where the state takes
+    all of the grade, and (1 - w) of the heights' grade error on top where it takes a weight w."""
+    low, high = GRADE_COUPLING_SPEEDS_MPS
+    x0 = np.array([0.05, -0.03, 0.0, 0.05, 0.04])
+    x = x0 + np.array([2e-3, -2e-3, 1e-3, 2e-3, -1e-3])
+    v = np.array([high, 2 * high, 30.0, 0.5 * low, 0.5 * (low + high)])  # all, all, all, none, half
     h = lambda g: g / np.sqrt(1.0 + g**2)  # noqa: E731
     gain, offset = grade_coupling(x0, v)
     left = STANDARD_GRAVITY_MPS2 * (h(x) - h(x0)) + offset  # the restored forward force, grade's part
     np.testing.assert_allclose(left[:3], gain[:3] * x[:3] * v[:3], atol=ATOL_COUPLING_MPS2)
     assert gain[3] == 0.0 and offset[3] == 0.0
+    heights_error = STANDARD_GRAVITY_MPS2 * (1 + x0[4] ** 2) ** -1.5 * (x[4] - x0[4])
+    assert left[4] == pytest.approx(gain[4] * x[4] * v[4] + 0.5 * heights_error, abs=ATOL_COUPLING_MPS2)
 
 
 def _low_frequency_error(inputs, run):

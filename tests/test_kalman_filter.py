@@ -97,8 +97,8 @@ def _decimated(inputs: FilterInputs, factor: int):
 @pytest.mark.parametrize("start_s, stop_s, factor", [
     (5.0, 5.12, 1),  # 1 kHz: 120 accelerometer samples and 3 GNSS epochs
     (5.0, 7.0, 50),  # accelerometer at 20 Hz, GNSS at 5 Hz: larger steps, the same algebra
-    (17.0, 17.12, 1),  # moving at 3 m/s and more: the road's grade coupled to v_u (GRADE_COUPLING_MIN_SPEED_MPS)
-    (17.0, 19.0, 50),
+    (22.0, 22.12, 1),  # moving at about 15 m/s: the road's grade coupled to v_u (GRADE_COUPLING_SPEEDS_MPS)
+    (22.0, 24.0, 50),
 ])
 def test_rts_equals_the_dense_solve(short_drive, start_s, stop_s, factor):
     """DESIGN.md invariant 1 on the filter's own linearisation: RTS = dense least squares."""

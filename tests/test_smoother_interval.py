@@ -22,8 +22,8 @@ RTOL_COV = 1e-6
 # GNSS epochs given its own a_lf σ (a bridged road grade: inputs.interval_lf_parameters), σ_b as large as
 # the model's σ_lf: the compiled path with the interval's own (σ, B) ignored is 7.4e-5 m off (measured);
 # that case also weights L2 rows 2.5² lower (phase_sigma_l2_ratio); then both rates again from 17 s,
-# moving above 3 m/s, where the accelerometer takes the road's grade from v_u (one state group of 11)
-CASES = [(50, 5.0, 7.0, 0.0), (1, 5.0, 5.3, 0.0), (50, 5.0, 7.0, 0.5), (50, 17.0, 19.0, 0.0), (1, 17.0, 17.3, 0.0)]
+# moving at about 15 m/s, where the accelerometer takes the road's grade from v_u (one state group of 11)
+CASES = [(50, 5.0, 7.0, 0.0), (1, 5.0, 5.3, 0.0), (50, 5.0, 7.0, 0.5), (50, 22.0, 24.0, 0.0), (1, 22.0, 22.3, 0.0)]
 ELIMINATIONS = ["compiled", "gtsam"]
 
 
@@ -34,7 +34,7 @@ def plain(request, short_drive):  # noqa: F811
     factor, start_s, stop_s, bridge_sigma_mps2 = request.param
     run, pre, inputs, folder = short_drive
     window = _window(inputs, start_s, stop_s)
-    moving = start_s > 10.0  # the drive stands for its first 10 s, and moves at 3 m/s from 16.5 s
+    moving = start_s > 10.0  # the drive stands for its first 10 s, and passes 5 m/s at 17 s
     assert np.any(window.accel_grade_coupling_per_s != 0, axis=1).all() == moving
     if factor > 1:
         window = _decimated(window, factor)
