@@ -40,13 +40,13 @@ ESTIMATORS = ("filter", "batch")
 PAPER_MODEL = Path(mc.__file__).with_name("models") / "paper.toml"
 PAPER_XFAIL = pytest.mark.xfail(strict=True, reason=(
     "paper, 20 × 20 s, model the median of tune on paper seeds 100-104 with the accelerometer restored "
-    "and the road's grade coupled to v_u (measured 2026-12-14): horizontal position is inside the band "
-    "for both (filter e/n 0.949/0.951, batch 0.956/0.934; NEES position 2.90 [2.89, 3.11] and 3.07 "
-    "[2.70, 3.31]), speed for the batch (0.967) and a hair above it for the filter (0.974, band "
-    "0.93-0.97); the velocity is not: ve/vn 0.972/0.978 and 0.966/0.962, vu 0.996 and 0.995, NEES "
-    "velocity 2.05 [2.88, 3.12] and 2.26 [2.86, 3.14]. The vertical has no accelerometer of its own, and "
-    "a random-walk acceleration on a smooth road profile makes σ(v_u) too large; half of each 20 s run "
-    "stands still, where the horizontal velocity's σ from the Gauss-Markov a_lf is more than its error"))
+    "and the road's grade coupled to v_u (measured 2026-12-14): horizontal position and speed are "
+    "inside the band for both (filter e/n 0.949/0.953, speed 0.969; batch 0.955/0.932, 0.960; NEES "
+    "position 2.90 [2.89, 3.12] and 3.11 [2.80, 3.21]); the velocity is not: ve/vn 0.968/0.978 and "
+    "0.964/0.956, vu 0.996 and 0.995, NEES velocity 2.10 [2.87, 3.14] and 2.33 [2.85, 3.15]. The vertical "
+    "has no accelerometer of its own, and a random-walk acceleration on a smooth road profile makes "
+    "σ(v_u) too large; half of each 20 s run stands still, where the horizontal velocity's σ from the "
+    "Gauss-Markov a_lf is more than its error"))
 
 
 def _result_text(out, seed):
