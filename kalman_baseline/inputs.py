@@ -66,7 +66,9 @@ class FilterInputs:
     """Attributes:
         t0_s: whole GPS second the relative times count from.
         accel_t_rel_s: (n,) accelerometer sample times, or None for a GNSS-only run.
-        accel_enu_mps2: (n, 2) T(θ)[a_x, a_y] (eq. 1); theta_rad: (n,) the θ used.
+        accel_enu_mps2: (n, 2) T(θ)[a_x, a_y] (eq. 1), plus where the grade is coupled to v_u the
+            removed grade force's first-order part (``accel_restore.grade_coupling``); theta_rad:
+            (n,) the θ used.
         gnss: fixed GNSS epochs in time order; gnss_interval_s: their nominal interval.
         accel_xy_mps2: (n, 2) the samples in the sensor's axes as the filter takes them (restored
             or as recorded), before the rotation; restoration: what restoring found, or None.

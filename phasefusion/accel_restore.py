@@ -446,13 +446,13 @@ def grade_coupling(grade, speed_mps, speeds_mps=GRADE_COUPLING_SPEEDS_MPS):
     the offset w g h'(x₀) x₀ added back and senses gain · v_u along its forward axis,
     gain = w g h'(x₀) / v, leaving (1 - w) of the heights' grade error. w rises linearly from 0 at
     speeds_mps[0] to 1 at speeds_mps[1] (``GRADE_COUPLING_SPEEDS_MPS``); at a stop v_u says nothing
-    of the slope under the wheels.
+    of the slope under the wheels. A speed that is not known (NaN) takes none.
     """
     grade = np.asarray(grade, float)
     speed = np.asarray(speed_mps, float)
     slope = STANDARD_GRAVITY_MPS2 * (1.0 + grade**2) ** -1.5  # g h'(x₀)
     low, high = speeds_mps
-    weight = np.clip((speed - low) / (high - low), 0.0, 1.0)
+    weight = np.clip(np.nan_to_num((speed - low) / (high - low)), 0.0, 1.0)  # an unknown speed: none
     gain = np.where(weight > 0, weight * slope / np.where(weight > 0, speed, 1.0), 0.0)
     return gain, weight * slope * grade
 

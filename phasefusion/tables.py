@@ -47,10 +47,11 @@ def horizontal_speed(v_enu_mps, P_vel=None):
 
         σ_s² = σ_∥² + SPEED_CROSS_GAIN σ_⊥² / (1 + ŝ² / (SPEED_CROSS_SCALE σ_⊥²)),
 
-    which fades below 1 % of σ_⊥² beyond ŝ ≈ 14 σ_⊥. Against Monte Carlo draws (isotropic σ,
+    which fades below 1 % of σ_⊥² beyond ŝ ≈ 20 σ_⊥. Against Monte Carlo draws (isotropic σ,
     true speed s): k = 2 covers 0.950 at s = 0 and 0.974–0.978 for s/σ from 0.5 to 3, where the
-    linearisation alone gives 0.864 and 0.938–0.966 (``tests/test_tables.py``). At ŝ = 0 the
-    direction is undefined; u is taken as the larger principal axis of P_en.
+    linearisation alone gives 0.864 and 0.938–0.966 (``tests/test_tables.py``). Motion along the
+    minor axis of a strongly anisotropic P_en covers more (0.98–0.99 at 1.3:0.6, a few σ up). At
+    ŝ = 0 exactly the direction is undefined; u is taken along the minor axis, the larger limit.
     """
     v = np.atleast_2d(np.asarray(v_enu_mps, float))
     speed = np.hypot(v[:, 0], v[:, 1])
@@ -61,7 +62,7 @@ def horizontal_speed(v_enu_mps, P_vel=None):
     u = np.empty((speed.size, 2))
     u[~still] = v[~still, :2] / speed[~still, None]
     if np.any(still):
-        u[still] = np.linalg.eigh(P[still])[1][:, :, -1]
+        u[still] = np.linalg.eigh(P[still])[1][:, :, 0]
     along = np.einsum("ni,nij,nj->n", u, P, u)
     across = np.maximum(np.einsum("nii->n", P) - along, 0.0)
     with np.errstate(invalid="ignore", divide="ignore"):

@@ -282,9 +282,10 @@ def identify(pre: Preprocessed, accel_t_rel_s, ax_mps2, ay_mps2, theta_rad, grad
     if grade_coupling_per_s is not None:
         epochs = pre.epochs[pre.epochs.fixed]
         t_u, v_u, _ = savgol_on_grid(epochs.t_rel_s.to_numpy(), epochs.u_m.to_numpy(), SAVGOL_WINDOW_S, 1)
-        v_u = np.nan_to_num(np.interp(accel_t_rel_s, t_u, v_u))  # an outage: no coupling there anyway
-        a_e = a_e + grade_offset_enu_mps2[:, 0] - grade_coupling_per_s[:, 0] * v_u
-        a_n = a_n + grade_offset_enu_mps2[:, 1] - grade_coupling_per_s[:, 1] * v_u
+        v_u = np.interp(accel_t_rel_s, t_u, v_u)  # NaN in outages and stretches shorter than the window
+        known = np.isfinite(v_u)[:, None]  # elsewhere the heights' grade, as the restoration removed it
+        a_e, a_n = (a + np.where(known[:, 0], grade_offset_enu_mps2[:, j] - grade_coupling_per_s[:, j] * v_u, 0.0)
+                    for j, a in enumerate((a_e, a_n)))
     dt_a = float(np.median(np.diff(accel_t_rel_s)))
     # GNSS-only minus accelerometer through the very same filter: the accelerometer is integrated
     # twice into a position-like signal, and the Savitzky-Golay second derivative is taken of

@@ -123,7 +123,7 @@ class IntervalAlgebra:
 def interval_algebra(model: StateModel, inputs: FilterInputs, layout: IntervalLayout) -> IntervalAlgebra:
     """Per state group: Φ, Q at every distinct Δt, the whitened accelerometer rows (eq. 15), the samples
     and their whitened grade couplings (zeros where the inputs have none)."""
-    coupled = inputs.accel_grade_coupling_per_s is not None
+    coupled = inputs.accel_grade_coupling_per_s is not None and bool(np.any(inputs.accel_grade_coupling_per_s))
     groups = state_groups(model, coupled)
     p = max(len(g) for g in groups)
     G, U = len(groups), layout.dt_unique_s.size

@@ -192,6 +192,8 @@ def test_grade_coupling_is_the_removed_force_to_first_order():
     left = STANDARD_GRAVITY_MPS2 * (h(x) - h(x0)) + offset  # the restored forward force, grade's part
     np.testing.assert_allclose(left[:3], gain[:3] * x[:3] * v[:3], atol=ATOL_COUPLING_MPS2)
     assert gain[3] == 0.0 and offset[3] == 0.0
+    unknown = grade_coupling(x0[:1], np.array([np.nan]))  # no speed known: no coupling, no NaN
+    assert unknown[0][0] == 0.0 and unknown[1][0] == 0.0
     heights_error = STANDARD_GRAVITY_MPS2 * (1 + x0[4] ** 2) ** -1.5 * (x[4] - x0[4])
     assert left[4] == pytest.approx(gain[4] * x[4] * v[4] + 0.5 * heights_error, abs=ATOL_COUPLING_MPS2)
 

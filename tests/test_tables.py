@@ -48,8 +48,8 @@ def test_speed_sigma_matches_monte_carlo():
     draws = v + rng.normal(size=(200_000, 3)) @ L.T
     assert sd[0] == pytest.approx(np.hypot(draws[:, 0], draws[:, 1]).std(), rel=RTOL_SPEED_SD_MC)
     λ = np.linalg.eigvalsh(P[0, :2, :2])
-    _, sd_still = horizontal_speed(np.zeros((1, 3)), P)  # exactly still: u along the larger axis
-    assert sd_still[0] == pytest.approx(np.sqrt(λ[1] + SPEED_CROSS_GAIN * λ[0]), rel=1e-14)
+    _, sd_still = horizontal_speed(np.zeros((1, 3)), P)  # exactly still: u along the minor axis
+    assert sd_still[0] == pytest.approx(np.sqrt(λ[0] + SPEED_CROSS_GAIN * λ[1]), rel=1e-14)
 
 
 @pytest.mark.parametrize("L", [np.eye(3), np.array([[1.3, 0, 0], [0.4, 0.6, 0], [0, 0, 1.0]])])
