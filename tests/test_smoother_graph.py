@@ -16,11 +16,14 @@ ATOL_MEAN_M = 1e-6  # batch (iterated to convergence) vs RTS (the EKF's linearis
 RTOL_COV = 1e-6
 
 
-@pytest.fixture(scope="module", params=[1.0, 2.5], ids=["L2-as-L1", "L2-noisier"])
+@pytest.fixture(scope="module", params=[(1.0, 5.0), (2.5, 5.0), (1.0, 22.0)],
+                ids=["L2-as-L1", "L2-noisier", "moving-grade-coupled"])
 def window(request, short_drive):  # noqa: F811
-    """4 s at 20 Hz accelerometer and 5 Hz GNSS; L2's phase as noisy as L1's, or 2.5 times."""
+    """4 s at 20 Hz accelerometer and 5 Hz GNSS; L2's phase as noisy as L1's, or 2.5 times; standing,
+    or moving at about 15 m/s with the road's grade coupled to v_u."""
     run, pre, inputs, folder = short_drive
-    return run.model.replace(phase_sigma_l2_ratio=request.param), _decimated(_window(inputs, 5.0, 9.0), 50)
+    ratio, start_s = request.param
+    return run.model.replace(phase_sigma_l2_ratio=ratio), _decimated(_window(inputs, start_s, start_s + 4.0), 50)
 
 
 def test_batch_equals_rts_and_marginals_equal_rts_covariances(window):

@@ -16,10 +16,13 @@ RTOL_COV = 1e-6
 ATOL_RELINEARISED_M = 1e-5
 
 
-@pytest.fixture(scope="module")
-def window(short_drive):  # noqa: F811
+@pytest.fixture(scope="module", params=[5.0, 22.0], ids=["standing", "moving-grade-coupled"])
+def window(request, short_drive):  # noqa: F811
+    """3 s at 20 Hz: standing, or moving at about 15 m/s with the road's grade coupled to v_u."""
     run, pre, inputs, folder = short_drive
-    return run.model, _decimated(_window(inputs, 5.0, 8.0), 50)
+    window = _decimated(_window(inputs, request.param, request.param + 3.0), 50)
+    assert np.any(window.accel_grade_coupling_per_s != 0) == (request.param > 10.0)
+    return run.model, window
 
 
 def test_newest_state_is_the_forward_filter(window):
@@ -53,7 +56,8 @@ ATOL_INTERVAL_MEAN_M = 1e-7  # iSAM2 on the interval graph vs the EKF, after eve
 RTOL_INTERVAL_COV = 1e-6  # of σ_i σ_j
 
 
-def test_interval_graph_newest_anchor_is_the_forward_filter(short_drive):  # noqa: F811
+@pytest.mark.parametrize("start_s", [5.0, 22.0], ids=["standing", "moving-grade-coupled"])
+def test_interval_graph_newest_anchor_is_the_forward_filter(short_drive, start_s):  # noqa: F811
     """At the full 1 kHz: after each update (one GNSS epoch and the interval before it) the newest
     anchor's estimate and marginal are the filter's state right after that epoch (DESIGN.md
     invariant 2), the GNSS factors linearised where the EKF did, at its prediction."""
@@ -62,7 +66,7 @@ def test_interval_graph_newest_anchor_is_the_forward_filter(short_drive):  # noq
     from smoother.interval_layout import interval_layout
 
     run, pre, inputs, folder = short_drive
-    model, window = run.model, _window(inputs, 5.0, 6.5)
+    model, window = run.model, _window(inputs, start_s, start_s + 1.5)
     forward = forward_filter(model, window, keep_steps=True)
     times = np.array([s["t"] for s in forward.steps])
     anchor_times = interval_layout(window).anchor_times
