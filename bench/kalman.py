@@ -30,7 +30,6 @@ from kalman_baseline.filter import forward_filter, gnss_linearization, initial_s
 from kalman_baseline.inputs import FilterInputs, filter_inputs
 from kalman_baseline.rts import rts_smooth
 from phasefusion.gnss.preprocess import preprocess
-from phasefusion.measurements import accelerometer_h
 from phasefusion.run import load_run
 from phasefusion.sim.simulate import simulate
 
@@ -54,13 +53,11 @@ def _filterpy(model, inputs: FilterInputs):
     events = sorted([(g.t_rel_s, 1, j) for j, g in enumerate(inputs.gnss)]
                     + [(s, 0, i) for i, s in enumerate(inputs.accel_t_rel_s)])
     R_acc = model.accel_sigma_mps2**2 * np.eye(2)
-    coupling = inputs.accel_grade_coupling_per_s
     for s, kind, index in events:
         kf.F, kf.Q = model.discretize(max(s - t, 0.0))
         kf.predict()
         if kind == 0:
-            H = accelerometer_h(None if coupling is None else coupling[index])
-            kf.update(inputs.accel_enu_mps2[index], R=R_acc, H=H)
+            kf.update(inputs.accel_enu_mps2[index], R=R_acc, H=inputs.accel_h(index))
         else:
             H, z_lin, R = gnss_linearization(model, kf.x, inputs.gnss[index])
             kf.update(z_lin, R=R, H=H)

@@ -23,8 +23,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from phasefusion.measurements import accelerometer_h, double_difference, single_difference
-from phasefusion.model import ACC, ACC_LF, CLOCK, N_STATES, POS, VEL, StateModel
+from phasefusion.measurements import double_difference, single_difference
+from phasefusion.model import N_STATES, POS, VEL, StateModel
 
 from .inputs import FilterInputs, interval_models, interval_of
 
@@ -118,7 +118,6 @@ def forward_filter(model: StateModel, inputs: FilterInputs, differences: str = "
     t_prev = events[0][0]
     x, P = initial_state(model, inputs, t_prev)
     R_acc = model.accel_sigma_mps2**2 * np.eye(2)
-    coupling = inputs.accel_grade_coupling_per_s  # the grade's gravity through v_u (``inputs``)
     out_t, out_x, out_P, out_status, steps = [], [], [], [], []
     nis, nis_dof, gnss_t = [], [], []
     last_fix = None
@@ -127,8 +126,7 @@ def forward_filter(model: StateModel, inputs: FilterInputs, differences: str = "
         x_pred = Phi @ x  # eq. (9), (11)
         P_pred = Phi @ P @ Phi.T + Q  # eq. (18)
         if kind == 0:
-            H, z_lin, R = accelerometer_h(None if coupling is None else coupling[index]), \
-                inputs.accel_enu_mps2[index], R_acc  # linear: z_lin = z
+            H, z_lin, R = inputs.accel_h(index), inputs.accel_enu_mps2[index], R_acc  # linear: z_lin = z
         else:
             H, z_lin, R = gnss_linearization(model, x_pred, inputs.gnss[index], differences)
         x, P, s = _update(x_pred, P_pred, H, z_lin - H @ x_pred, R)

@@ -33,7 +33,7 @@ from phasefusion.accel_restore import (
 )
 from phasefusion.errors import PhasefusionError
 from phasefusion.gnss.preprocess import Preprocessed, run_options
-from phasefusion.measurements import rotate_accelerometer
+from phasefusion.measurements import accelerometer_h, rotate_accelerometer
 from phasefusion.model import StateModel
 from phasefusion.run import Run
 
@@ -98,6 +98,11 @@ class FilterInputs:
         times = np.array([g.t_rel_s for g in self.gnss], dtype=float)
         times.setflags(write=False)
         return times
+
+    def accel_h(self, index: int) -> np.ndarray:
+        """(2, 12) H of accelerometer sample ``index``, its grade coupling on v_u included."""
+        coupling = self.accel_grade_coupling_per_s
+        return accelerometer_h(None if coupling is None else coupling[index])
 
     def __post_init__(self):
         for name in ("bridge_lf_sigma_mps2", "bridge_lf_rate_per_s"):

@@ -33,7 +33,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import pandas as pd
 from scipy import integrate, optimize, signal
 
 from .gnss.preprocess import Preprocessed
@@ -283,8 +282,8 @@ def identify(pre: Preprocessed, accel_t_rel_s, ax_mps2, ay_mps2, theta_rad, grad
         epochs = pre.epochs[pre.epochs.fixed]
         t_u, v_u, _ = savgol_on_grid(epochs.t_rel_s.to_numpy(), epochs.u_m.to_numpy(), SAVGOL_WINDOW_S, 1)
         v_u = np.interp(accel_t_rel_s, t_u, v_u)  # NaN in outages and stretches shorter than the window
-        known = np.isfinite(v_u)[:, None]  # elsewhere the heights' grade, as the restoration removed it
-        a_e, a_n = (a + np.where(known[:, 0], grade_offset_enu_mps2[:, j] - grade_coupling_per_s[:, j] * v_u, 0.0)
+        known = np.isfinite(v_u)  # elsewhere the heights' grade, as the restoration removed it
+        a_e, a_n = (a + np.where(known, grade_offset_enu_mps2[:, j] - grade_coupling_per_s[:, j] * v_u, 0.0)
                     for j, a in enumerate((a_e, a_n)))
     dt_a = float(np.median(np.diff(accel_t_rel_s)))
     # GNSS-only minus accelerometer through the very same filter: the accelerometer is integrated

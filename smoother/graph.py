@@ -22,7 +22,6 @@ import numpy as np
 
 from kalman_baseline.filter import _events, initial_state
 from kalman_baseline.inputs import FilterInputs, interval_models, interval_of
-from phasefusion.measurements import accelerometer_h
 from phasefusion.model import N_STATES, POS, StateModel
 
 from .factors import PhaseMeasurement, double_difference_factor, single_difference_factor
@@ -84,7 +83,6 @@ def build_event_graph(model: StateModel, inputs: FilterInputs, initial_states: n
     initial = gtsam.Values()
     graph.add(gtsam.PriorFactorVector(X(0), x0, gtsam.noiseModel.Gaussian.Covariance(P0)))
     R_acc = model.accel_sigma_mps2**2 * np.eye(2)
-    coupling = inputs.accel_grade_coupling_per_s
     output = np.full(times.size, -1)
     gnss_only = inputs.accel_t_rel_s is None
     n_out = 0
@@ -99,8 +97,7 @@ def build_event_graph(model: StateModel, inputs: FilterInputs, initial_states: n
                 graph.add(_linear([(X(k - 1), -np.eye(N_STATES)), (X(k), np.eye(N_STATES))], np.zeros(N_STATES),
                                   1e-18 * np.eye(N_STATES)))
         if kind == 0:
-            H = accelerometer_h(None if coupling is None else coupling[index])  # grade's coupling on v_u
-            graph.add(_linear([(X(k), H)], inputs.accel_enu_mps2[index], R_acc))
+            graph.add(_linear([(X(k), inputs.accel_h(index))], inputs.accel_enu_mps2[index], R_acc))
             output[k] = n_out
             n_out += 1
         else:

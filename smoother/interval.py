@@ -25,7 +25,6 @@ import numpy as np
 
 from kalman_baseline.filter import initial_state
 from kalman_baseline.inputs import FilterInputs, interval_models, interval_of
-from phasefusion.measurements import accelerometer_h
 from phasefusion.model import N_STATES, StateModel
 
 from .factors import PhaseMeasurement, double_difference_factor, single_difference_factor
@@ -77,9 +76,8 @@ def _container(factor: gtsam.JacobianFactor, keys) -> gtsam.LinearContainerFacto
 def _accel(model, key, inputs: FilterInputs, index: int):
     """Accelerometer sample ``index`` on state ``key`` (its grade coupling on v_u included)."""
     W = _whitened(model.accel_sigma_mps2**2 * np.eye(2))
-    coupling = inputs.accel_grade_coupling_per_s
-    H = accelerometer_h(None if coupling is None else coupling[index])
-    return gtsam.JacobianFactor(key, W @ H, W @ inputs.accel_enu_mps2[index], gtsam.noiseModel.Unit.Create(2))
+    return gtsam.JacobianFactor(key, W @ inputs.accel_h(index), W @ inputs.accel_enu_mps2[index],
+                                gtsam.noiseModel.Unit.Create(2))
 
 
 def build_interval_graph(model: StateModel, inputs: FilterInputs, anchor_initial: np.ndarray | None = None,
