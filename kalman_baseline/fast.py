@@ -38,6 +38,7 @@ from .filter import (STATUS_COAST, STATUS_FIXED, STATUS_INIT, FilterResult, _upd
 from .inputs import FilterInputs, interval_lf_parameters, interval_of
 
 CHUNK_SAMPLES = 4096  # longest piece between two checkpoints: the RTS pass's buffers stay at 10 MB
+LOG_2PI = float(np.log(2.0 * np.pi))
 
 
 @njit(cache=True)
@@ -88,7 +89,7 @@ def _propagate(x, P, dt, alpha, B, sigma_lf, q_tau):
 @njit(cache=True)
 def _accel_update(x, P, z, r_var, c):
     """Update with z = [a_e - a_lf_e, a_n - a_lf_n] + c v_u + v (c: the grade's coupling, 2 numbers),
-    Joseph form exploiting the sparse H."""
+    Joseph form exploiting the sparse H; returns the sample's yᵀS⁻¹y + log det(2πS)."""
     HP = np.empty((2, 12))
     for j in range(12):
         HP[0, j] = P[6, j] - P[9, j] + c[0] * P[5, j]
@@ -119,11 +120,13 @@ def _accel_update(x, P, z, r_var, c):
                      + KS[i, 0] * K[j, 0] + KS[i, 1] * K[j, 1])
             P[i, j] = value
             P[j, i] = value
+    quad = y0 * (Si[0, 0] * y0 + Si[0, 1] * y1) + y1 * (Si[1, 0] * y0 + Si[1, 1] * y1)
+    return quad + np.log(det) + 2.0 * LOG_2PI
 
 
 @njit(cache=True)
 def _sd_update(x, P, sat_ref, sat_rov, z, a2, b2, scale):
-    """Single-difference update (eq. 4, τ in the state) in Joseph form; returns the NIS.
+    """Single-difference update (eq. 4, τ in the state) in Joseph form; returns the NIS and log det(2πS).
 
     h = |s_rov - r| - |s_ref| + τ, H = [-u, 0, …, 1], R diagonal with the elevation weighting
     σ² = a² + b²/sin²(el) at each receiver times each row's ``scale`` (L2's ratio²), exactly as
@@ -165,7 +168,7 @@ def _sd_update(x, P, sat_ref, sat_rov, z, a2, b2, scale):
             value = P[i, j] - KHP[i, j] - KHP[j, i] + np.dot(KS[i], K[j])
             P[i, j] = value
             P[j, i] = value
-    return nis
+    return nis, 2.0 * np.sum(np.log(np.diag(L))) + m * LOG_2PI
 
 
 @njit(cache=True)
@@ -183,7 +186,7 @@ def _store_covariance(out_P, row, P):
 def _accel_segment(x, P, t_prev, times, z, coupling, alpha, B, sigma_lf, q_tau, r_var, out_x, out_P, start,
                    pred_x, pred_P):
     """Process accelerometer samples times[k], z[k] (grade couplings coupling[k]); write outputs
-    from row ``start``; returns t.
+    from row ``start``; returns t and the samples' Σ yᵀS⁻¹y + log det(2πS).
 
     out_P is (n, 12, 12) for full covariances, or (n, 13) for what a solution needs: the 12
     variances and the East-North velocity covariance (a gigabyte less for 900 000 samples).
@@ -191,16 +194,17 @@ def _accel_segment(x, P, t_prev, times, z, coupling, alpha, B, sigma_lf, q_tau, 
     give them zero rows to keep none.
     """
     keep_pred = pred_x.shape[0] > 0
+    neg2_log_likelihood = 0.0
     for k in range(times.shape[0]):
         _propagate(x, P, times[k] - t_prev, alpha, B, sigma_lf, q_tau)
         if keep_pred:
             pred_x[start + k] = x
             pred_P[start + k] = P
-        _accel_update(x, P, z[k], r_var, coupling[k])
+        neg2_log_likelihood += _accel_update(x, P, z[k], r_var, coupling[k])
         out_x[start + k] = x
         _store_covariance(out_P, start + k, P)
         t_prev = times[k]
-    return t_prev
+    return t_prev, neg2_log_likelihood
 
 
 @dataclass(frozen=True)
@@ -311,27 +315,32 @@ def _forward(model: StateModel, inputs: FilterInputs, differences: str, covarian
     c = start.size + 1 if keep else 0
     ck_x, ck_P, ck_t = np.empty((c, 12)), np.empty((c, 12, 12)), np.empty(c)
     nis, nis_dof = [], []
+    neg2_log_likelihood = 0.0
     for p in range(start.size):
         if keep:
             ck_x[p], ck_P[p], ck_t[p] = x, P, t_prev
         a, b, j = start[p], stop[p], gnss[p]
         params = (alpha, piece_rate[p], piece_sigma[p], q_tau)
-        t_prev = _accel_segment(x, P, t_prev, t_acc[a:b], z_acc[a:b], coupling[a:b], *params, r_var, out_x, out_P,
-                                a, no_x, no_P)
+        t_prev, part = _accel_segment(x, P, t_prev, t_acc[a:b], z_acc[a:b], coupling[a:b], *params, r_var, out_x,
+                                      out_P, a, no_x, no_P)
+        neg2_log_likelihood += part
         if j < 0:
             continue
         epoch = inputs.gnss[j]
         _propagate(x, P, max(gnss_t[j] - t_prev, 0.0), *params)  # x⁻, P⁻ at the epoch, eq. (18)
         if differences == "single":
             scale = np.ones(epoch.z_m.size) if epoch.freq is None else phase_variance_scale(model, epoch.freq)
-            nis.append(_sd_update(x, P, epoch.sat_ref_enu_m, epoch.sat_rov_enu_m, epoch.z_m, *weights, scale))
+            s, logdet = _sd_update(x, P, epoch.sat_ref_enu_m, epoch.sat_rov_enu_m, epoch.z_m, *weights, scale)
+            nis.append(s)
             nis_dof.append(epoch.z_m.size)
+            neg2_log_likelihood += s + logdet
         else:
             H, z_lin, R = gnss_linearization(model, x, epoch, differences)
-            x, P, s = _update(x, P, H, z_lin - H @ x, R)
+            x, P, s, logdet = _update(x, P, H, z_lin - H @ x, R)
             x, P = np.ascontiguousarray(x), np.ascontiguousarray(P)
             nis.append(s)
             nis_dof.append(H.shape[0])
+            neg2_log_likelihood += s + logdet
         t_prev = gnss_t[j]
     checkpoints = None
     if keep:
@@ -342,5 +351,6 @@ def _forward(model: StateModel, inputs: FilterInputs, differences: str, covarian
     status[last < 0] = STATUS_INIT
     age = t_acc - gnss_t[np.maximum(last, 0)]
     status[(last >= 0) & (age > 1.5 * inputs.gnss_interval_s)] = STATUS_COAST
-    result = FilterResult(t_acc, out_x, out_P, status.astype(str), gnss_t, np.array(nis), np.array(nis_dof))
+    result = FilterResult(t_acc, out_x, out_P, status.astype(str), gnss_t, np.array(nis), np.array(nis_dof),
+                          neg2_log_likelihood=neg2_log_likelihood)
     return result, checkpoints

@@ -39,6 +39,9 @@ class FilterResult:
     Attributes:
         t_rel_s: (n,) output times; x: (n, 12); P: (n, 12, 12); status: (n,) words.
         gnss_t_rel_s: (g,) GNSS epochs used; nis: (g,) normalised innovation squared; nis_dof: (g,).
+        neg2_log_likelihood: -2 log p(all measurements | model) by the prediction-error
+            decomposition, Σ yᵀS⁻¹y + log det(2πS) over every update, accelerometer and GNSS
+            (``tuning`` chooses a_lf's σ by it where the autocorrelation cannot see a_lf).
         steps: when kept, one dict per event in time order: t, Phi, Q, x_pred, P_pred, x, P, and
             for measurement events H, z_lin (z - h(x̄) + H x̄), R; output: index of the output row.
     """
@@ -51,6 +54,7 @@ class FilterResult:
     nis: np.ndarray
     nis_dof: np.ndarray
     steps: list = field(default_factory=list)
+    neg2_log_likelihood: float = float("nan")
 
 
 def _events(inputs: FilterInputs):
@@ -82,12 +86,14 @@ def initial_state(model: StateModel, inputs: FilterInputs, t_start: float):
 
 
 def _update(x, P, H, y, R):
+    """(x, P, NIS yᵀS⁻¹y, log det(2πS)) after the update with innovation y."""
     S = H @ P @ H.T + R
     K = np.linalg.solve(S, H @ P).T  # K = P Hᵀ S⁻¹ (solve, don't invert)
     x = x + K @ y
     A = np.eye(N_STATES) - K @ H
     P = A @ P @ A.T + K @ R @ K.T  # eq. (17) in Joseph form
-    return x, 0.5 * (P + P.T), float(y @ np.linalg.solve(S, y))
+    logdet = float(np.linalg.slogdet(2.0 * np.pi * S)[1])
+    return x, 0.5 * (P + P.T), float(y @ np.linalg.solve(S, y)), logdet
 
 
 def gnss_linearization(model: StateModel, x: np.ndarray, epoch, differences: str = "single"):
@@ -120,6 +126,7 @@ def forward_filter(model: StateModel, inputs: FilterInputs, differences: str = "
     R_acc = model.accel_sigma_mps2**2 * np.eye(2)
     out_t, out_x, out_P, out_status, steps = [], [], [], [], []
     nis, nis_dof, gnss_t = [], [], []
+    neg2_log_likelihood = 0.0
     last_fix = None
     for (t, kind, index), j in zip(events, interval):
         Phi, Q = models[j].discretize(max(t - t_prev, 0.0))
@@ -129,7 +136,8 @@ def forward_filter(model: StateModel, inputs: FilterInputs, differences: str = "
             H, z_lin, R = inputs.accel_h(index), inputs.accel_enu_mps2[index], R_acc  # linear: z_lin = z
         else:
             H, z_lin, R = gnss_linearization(model, x_pred, inputs.gnss[index], differences)
-        x, P, s = _update(x_pred, P_pred, H, z_lin - H @ x_pred, R)
+        x, P, s, logdet = _update(x_pred, P_pred, H, z_lin - H @ x_pred, R)
+        neg2_log_likelihood += s + logdet
         if kind == 1:
             nis.append(s)
             nis_dof.append(H.shape[0])
@@ -151,4 +159,4 @@ def forward_filter(model: StateModel, inputs: FilterInputs, differences: str = "
                               output=len(out_t) - 1 if is_output else -1))
         t_prev = t
     return FilterResult(np.array(out_t), np.array(out_x), np.array(out_P), np.array(out_status),
-                        np.array(gnss_t), np.array(nis), np.array(nis_dof), steps)
+                        np.array(gnss_t), np.array(nis), np.array(nis_dof), steps, neg2_log_likelihood)

@@ -176,15 +176,20 @@ def _cmd_tune(args) -> int:
         raise PhasefusionError(run.path, "tune needs an accelerometer file ([accelerometer]): a GNSS-only run has none")
     tuning = identify_run(run, preprocess(run))
     model = tuning.apply(run.model)
+    lf_how = ("autocorrelation of GNSS-only minus accelerometer for B and sigma_lf" if tuning.lf_detected else
+              "a_lf below the detection limit of the autocorrelation of GNSS-only minus accelerometer:\nB from "
+              "the longest lag, sigma_lf by the filter's likelihood")
     comment = (f"identified by phasefusion tune from {run.path.name}: structure function (eq. 14) of the "
-               f"GNSS-only acceleration for alpha,\nautocorrelation of GNSS-only minus accelerometer for B and "
-               f"sigma_lf, fixed phase residuals for phase_sigma_m, phase_sigma_elev_m and phase_sigma_l2_ratio,\n"
-               f"the accelerometers' structure function at lag 0 for accel_sigma_mps2")
+               f"GNSS-only acceleration for alpha,\n{lf_how}, fixed phase residuals for phase_sigma_m, "
+               f"phase_sigma_elev_m and phase_sigma_l2_ratio,\nthe accelerometers' structure function at lag 0 "
+               f"for accel_sigma_mps2")
     path = write_model_file(model, args.out, comment=comment)
     a = tuning.alpha_m2ps5
     print(f"alpha      E {a[0]:.4g}, N {a[1]:.4g}, U {a[2]:.4g} m²/s⁵ (acceleration random walk, eq. 13)")
     print(f"B          {tuning.lf_rate_per_s:.4g} 1/s (time constant {1 / tuning.lf_rate_per_s:.3g} s), "
-          f"sigma_lf {tuning.lf_sigma_mps2:.4g} m/s² (eq. 16)")
+          f"sigma_lf {tuning.lf_sigma_mps2:.4g} m/s² (eq. 16"
+          + ("" if tuning.lf_detected else f"; below the detection limit {tuning.lf_likelihood[0].max():.3g} m/s² "
+             "of the autocorrelation, sigma by likelihood") + ")")
     print(f"phase      {1e3 * tuning.phase_sigma_m[0]:.2f} mm + {1e3 * tuning.phase_sigma_m[1]:.2f} mm/sin(el) "
           f"per receiver on L1, {tuning.phase_sigma_m[2]:.2f} times that on L2 (from the fixed residuals)")
     print(f"accel σ    {tuning.accel_sigma_mps2:.4g} m/s² (eq. 14 at lag 0: the accelerometers' white noise)")

@@ -22,7 +22,9 @@ are kept for the plot; they measure r̈ - a_lf, not r̈.
 B and σ_lf, the Gauss-Markov rate and standard deviation (eq. 15-16): the difference between the
 GNSS-only acceleration and the accelerometer (both through the same filter) is a_lf plus noise; its
 autocorrelation R(τ) = σ_lf² e^{-Bτ} at lags τ > 0 is fitted by least squares, the lag-0 value
-(which carries the noise) left out.
+(which carries the noise) left out. Where the restoration (``accel_restore``) left an a_lf too small
+for R̂ to see, R̂ gives only a bound (its detection limit) and σ_lf is chosen below it by the
+likelihood of all the run's measurements under the filter (``lf_sigma_by_likelihood``).
 
 The GNSS-only acceleration is the second derivative of the epoch-wise fixed baseline of the
 preprocessing (a Savitzky-Golay filter over ``SAVGOL_WINDOW_S``), which depends on no model.
@@ -30,6 +32,7 @@ preprocessing (a Savitzky-Golay filter over ``SAVGOL_WINDOW_S``), which depends 
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -48,6 +51,9 @@ MAX_ALPHA_LAGS_WINDOWS = 8  # lags looked at: up to 1/B, within eight and sixtee
 MIN_ALPHA_LAGS_WINDOWS = 4  # and fitted up to Q̂'s peak, at least four windows (2 s)
 N_LAGS = 40
 MAX_GM_LAG_FRACTION = 0.1  # autocorrelation lags up to a tenth of the run
+# a_lf below R̂'s detection limit: σ by the likelihood, from the limit down to a hundredth of it, to 5 % in σ
+LF_LIKELIHOOD_SPAN = 100.0
+LF_LIKELIHOOD_XATOL = 0.05
 
 
 @dataclass(frozen=True)
@@ -60,6 +66,9 @@ class Tuning:
         autocorrelation: (lags_s, R̂, fitted exponential) of GNSS-only minus accelerometer.
         phase_sigma_m: (a, b, ρ) of σ² = ρ_f² (a² + b²/sin²(el)) per receiver, ρ_f = 1 on L1 and
             ρ on L2 (``phase_noise``); accel_sigma_mps2: the accelerometers' white noise.
+        lf_detected: False where R̂ could not see a_lf (``gauss_markov_parameters``' detection limit);
+        lf_likelihood: then (σ_lf tried, the filter's -2 log L at each) of ``lf_sigma_by_likelihood``,
+            which chose σ_lf; None where R̂'s fit gave it.
     """
 
     alpha_m2ps5: tuple
@@ -69,6 +78,8 @@ class Tuning:
     autocorrelation: tuple
     phase_sigma_m: tuple
     accel_sigma_mps2: float
+    lf_detected: bool = True
+    lf_likelihood: tuple | None = None
 
     def apply(self, model: StateModel) -> StateModel:
         return model.replace(accel_rw_psd_m2ps5=tuple(self.alpha_m2ps5), lf_rate_per_s=self.lf_rate_per_s,
@@ -129,15 +140,16 @@ def fit_gauss_markov(lags_s, r, min_lag_s: float = 0.0, max_rate_per_s: float = 
     return float(B), float(var)
 
 
-def gauss_markov_parameters(lags_s, r, support: int, n: int) -> tuple[float, float]:
-    """(B, σ²) from R̂ of the smoothed difference, or its detection limit where a_lf is too small to see.
+def gauss_markov_parameters(lags_s, r, support: int, n: int) -> tuple[float, float, bool]:
+    """(B, σ², detected) from R̂ of the smoothed difference, or its detection limit where a_lf is too
+    small to see (detected False; ``lf_sigma_by_likelihood`` then chooses σ below that limit).
 
     The Savitzky-Golay noise is correlated over ``support`` samples, so the fit starts at that lag
     and B can be no faster than it. Past it R̂ of white-ish noise scatters with a standard error
     √(Σ_|j|<support R̂(j)² / n) (Bartlett); where the fitted R at the first lag used is below twice
     that (an accelerometer whose low frequencies were restored, ``phasefusion.accel_restore``),
     σ² is set to twice the standard error, the largest a_lf the data could hide, and 1/B to the
-    longest lag looked at. (A fixed 1/B of 90 s instead, the longest lag of a 15-minute run, brought
+    longest lag looked at; ``identify_run`` then takes σ from the likelihood below that bound. (A fixed 1/B of 90 s instead, the longest lag of a 15-minute run, brought
     `crash` (60 s) from 0.98-0.99 smoothed speed coverage to 0.95-0.97, but inside the 8 s outage of
     `outage` seed 13 (40 s) it left the smoother 16.8 cm off, with e / n / speed coverage
     0.99 / 0.39 / 0.57, against 6.0 cm and 1.00 with a tenth of the run: ``bench/outage_gap.py``.)
@@ -149,8 +161,8 @@ def gauss_markov_parameters(lags_s, r, support: int, n: int) -> tuple[float, flo
         B, var = fit_gauss_markov(lags_s[keep], r[keep], min_lag_s=min_lag_s, max_rate_per_s=1.0 / min_lag_s)
     standard_error = np.sqrt((r[0] ** 2 + 2.0 * np.sum(r[1:support] ** 2)) / n)
     if var * np.exp(-B * min_lag_s) < 2.0 * standard_error:
-        return 1.0 / lags_s[-1], 2.0 * standard_error
-    return B, var
+        return 1.0 / lags_s[-1], 2.0 * standard_error, False
+    return B, var, True
 
 
 PHASE_NOISE_ITERATIONS = 4  # reweighting converges in two or three; one more for margin
@@ -259,8 +271,46 @@ def identify_run(run, pre: Preprocessed) -> Tuning:
     if inputs.accel_grade_coupling_per_s is not None:  # what the filter adds back of the heights' grade
         grade_offset = inputs.accel_enu_mps2 - np.column_stack(rotate_accelerometer(
             inputs.accel_xy_mps2[:, 0], inputs.accel_xy_mps2[:, 1], inputs.theta_rad))
-    return identify(pre, inputs.accel_t_rel_s, inputs.accel_xy_mps2[:, 0], inputs.accel_xy_mps2[:, 1],
-                    inputs.theta_rad, inputs.accel_grade_coupling_per_s, grade_offset)
+    tuning = identify(pre, inputs.accel_t_rel_s, inputs.accel_xy_mps2[:, 0], inputs.accel_xy_mps2[:, 1],
+                      inputs.theta_rad, inputs.accel_grade_coupling_per_s, grade_offset)
+    if tuning.lf_detected:
+        return tuning
+    sigma, profile = lf_sigma_by_likelihood(tuning.apply(run.model), inputs)
+    lags, r, _ = tuning.autocorrelation
+    return dataclasses.replace(tuning, lf_sigma_mps2=sigma, lf_likelihood=profile,
+                               autocorrelation=(lags, r, sigma**2 * np.exp(-tuning.lf_rate_per_s * lags)))
+
+
+def lf_sigma_by_likelihood(model: StateModel, inputs) -> tuple[float, tuple]:
+    """σ_lf below the detection limit (``model.lf_sigma_mps2``) that maximises the likelihood of all
+    the run's measurements under the filter (``FilterResult.neg2_log_likelihood``), B held.
+
+    Where R̂ cannot see a_lf its detection limit is only a bound, the largest a_lf the data could
+    hide, and taken as the estimate it made the filter's velocity σ too large on short runs (`crash`,
+    60 s: speed covered 0.98-0.99 within 2σ). The likelihood sees what R̂ averages away: over the run,
+    the GNSS positions against the twice-integrated accelerometer. It is flat along 2Bσ² (a_lf's
+    driving noise, which is what the filter feels within 1/B), so B stays at the detection limit's
+    and σ alone is searched, in ln σ from the limit down to a ``LF_LIKELIHOOD_SPAN``-th of it.
+
+    Returns:
+        (σ_lf, (σ tried, -2 log L at each)) sorted by σ, the largest the detection limit.
+    """
+    from kalman_baseline.fast import forward_filter_fast
+
+    tried = {}
+
+    def neg2_log_likelihood(log_sigma):
+        sigma = float(np.exp(log_sigma))
+        result = forward_filter_fast(model.replace(lf_sigma_mps2=sigma), inputs, covariance="marginal")
+        tried[sigma] = result.neg2_log_likelihood
+        return result.neg2_log_likelihood
+
+    upper = np.log(model.lf_sigma_mps2)
+    neg2_log_likelihood(upper)  # the limit itself, which the bounded search does not try
+    best = optimize.minimize_scalar(neg2_log_likelihood, bounds=(upper - np.log(LF_LIKELIHOOD_SPAN), upper),
+                                    method="bounded", options=dict(xatol=LF_LIKELIHOOD_XATOL))
+    sigmas = np.array(sorted(tried))
+    return float(np.exp(best.x)), (sigmas, np.array([tried[s] for s in sigmas]))
 
 
 def identify(pre: Preprocessed, accel_t_rel_s, ax_mps2, ay_mps2, theta_rad, grade_coupling_per_s=None,
@@ -303,7 +353,7 @@ def identify(pre: Preprocessed, accel_t_rel_s, ax_mps2, ay_mps2, theta_rad, grad
     max_lag = max(int(MAX_GM_LAG_FRACTION * d.shape[0]), 2 * window)
     r = np.mean([autocorrelation(d[:, j], max_lag) for j in range(2)], axis=0)
     lags = np.arange(max_lag + 1) * dt_g
-    B, var = gauss_markov_parameters(lags, r, window, int(np.count_nonzero(np.isfinite(d[:, 0]))))
+    B, var, detected = gauss_markov_parameters(lags, r, window, int(np.count_nonzero(np.isfinite(d[:, 0]))))
     sigma_lf = float(np.sqrt(var))
 
     longest = np.clip(1.0 / B, MAX_ALPHA_LAGS_WINDOWS * SAVGOL_WINDOW_S, 2 * MAX_ALPHA_LAGS_WINDOWS * SAVGOL_WINDOW_S)
@@ -323,7 +373,7 @@ def identify(pre: Preprocessed, accel_t_rel_s, ax_mps2, ay_mps2, theta_rad, grad
     fitted = var * np.exp(-B * lags)
     accel_sigma = float(np.sqrt(np.mean([accelerometer_noise(a) ** 2 for a in (a_e, a_n)])))
     return Tuning(tuple(max(a, 1e-6) for a in alpha), B, sigma_lf, structure, (lags, r, fitted),
-                  phase_noise(pre), accel_sigma)
+                  phase_noise(pre), accel_sigma, lf_detected=detected)
 
 
 def write_plots(tuning: Tuning, folder) -> list:
@@ -332,13 +382,15 @@ def write_plots(tuning: Tuning, folder) -> list:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
     from pathlib import Path
 
     from .atomic import atomic_path
 
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
+    profile = tuning.lf_likelihood
+    fig, axes = plt.subplots(1, 2 if profile is None else 3, figsize=(12 if profile is None else 18, 4.5))
     colors = {"east": "tab:red", "north": "tab:orange", "up": "tab:purple"}
     for name, (tau, q, fit) in tuning.structure.items():
         axis = name.split()[0]
@@ -355,11 +407,23 @@ def write_plots(tuning: Tuning, folder) -> list:
     axes[0].legend(fontsize=7)
     lags, r, fitted = tuning.autocorrelation
     axes[1].plot(lags, r, ".", label="R̂(τ), GNSS-only − accelerometer")
-    axes[1].plot(lags, fitted, "-", label=f"σ² e^(−Bτ): 1/B = {1 / tuning.lf_rate_per_s:.2f} s, σ = {tuning.lf_sigma_mps2:.3f} m/s²")
+    how = "fitted" if profile is None else "below the detection limit, σ by likelihood"
+    axes[1].plot(lags, fitted, "-", label=f"σ² e^(−Bτ) ({how}): 1/B = {1 / tuning.lf_rate_per_s:.2f} s, "
+                                          f"σ = {tuning.lf_sigma_mps2:.4f} m/s²")
     axes[1].set_xlabel("lag τ (s)")
     axes[1].set_ylabel("autocovariance (m²/s⁴)")
     axes[1].set_title("Gauss–Markov low-frequency acceleration, eq. (16)")
-    axes[1].legend(fontsize=8)
+    axes[1].legend(fontsize=7, loc="upper right")
+    if profile is not None:
+        tried, neg2_log_likelihood = profile
+        axes[2].semilogx(tried, neg2_log_likelihood - neg2_log_likelihood.min(), "o-", ms=4)
+        axes[2].axvline(tuning.lf_sigma_mps2, color="tab:green", lw=1, label=f"chosen σ = {tuning.lf_sigma_mps2:.4f} m/s²")
+        axes[2].axvline(tried.max(), color="tab:red", ls="--", lw=1, label="detection limit of R̂")
+        axes[2].xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())  # decades only: no overlapping labels
+        axes[2].set_xlabel("σ_lf (m/s²)")
+        axes[2].set_ylabel("−2 log L − min")
+        axes[2].set_title("The filter's likelihood of all measurements against σ_lf (B held)")
+        axes[2].legend(fontsize=8)
     path = folder / "structure_function.png"
     with atomic_path(path) as tmp:
         fig.savefig(tmp, format="png", dpi=110, bbox_inches="tight")

@@ -21,6 +21,10 @@ ATOL_DENSE_MEAN_M = 3e-8  # RTS vs dense least squares, position (m): 1.3e-8 mea
 RTOL_DENSE_COV = 1e-6
 ATOL_FAST_POS_M = 1e-7  # compiled vs plain filter after 30 000 steps (different operation order)
 RTOL_FAST_COV = 1e-5  # of σ_i σ_j: τ collapses from 22 m to mm at every GNSS epoch (cancellation)
+# -2 log L (≈ 3000 here), prediction errors against the measurements' joint density: 3.6e-5 / 1.3e-5
+# measured, the dense side's S spanning τ's 1e6 m² to the phase's 1e-6 m²
+ATOL_LIKELIHOOD = 1e-3
+ATOL_FAST_LIKELIHOOD = 1e-4  # compiled vs plain over 30 s (-2 log L ≈ -2.5e5): 3.1e-5 measured
 MIN_GAP_COVERAGE = 0.95  # k=2, e and n inside the outage (measured 1.000 / 1.000)
 MAX_GAP_RMS_M = 0.10  # horizontal, inside the outage (measured 0.065)
 COLUMNS = ["e_m", "n_m", "u_m", "ve_mps", "vn_mps", "vu_mps", "ae_mps2", "an_mps2", "au_mps2"]
@@ -74,6 +78,36 @@ def _dense_system(result, x0, P0):
     return np.vstack(rows), np.concatenate(rhs)
 
 
+def _joint_density(result, x0, P0):
+    """-2 log N(z; H m, H C Hᵀ + R) of every step's z_lin stacked, with m, C the states' joint prior
+    (x at the first step ~ N(x0, P0), then x_k = Φ_k x_(k-1) + w_k, w_k ~ N(0, Q_k))."""
+    steps = result.steps
+    K = len(steps)
+    mean = np.zeros((K, N_STATES))
+    C = np.zeros((K * N_STATES, K * N_STATES))
+    for k, step in enumerate(steps):
+        here = slice(k * N_STATES, (k + 1) * N_STATES)
+        if k == 0:
+            mean[0], C[here, here] = x0, P0
+            continue
+        before = slice((k - 1) * N_STATES, k * N_STATES)
+        mean[k] = step["Phi"] @ mean[k - 1]
+        C[here, :k * N_STATES] = step["Phi"] @ C[before, :k * N_STATES]  # cov(x_k, x_j), j < k
+        C[:k * N_STATES, here] = C[here, :k * N_STATES].T
+        C[here, here] = step["Phi"] @ C[before, before] @ step["Phi"].T + step["Q"]
+    rows = [step["H"].shape[0] for step in steps]
+    H = np.zeros((sum(rows), K * N_STATES))
+    R = np.zeros((sum(rows), sum(rows)))
+    offsets = np.concatenate([[0], np.cumsum(rows)])
+    for k, step in enumerate(steps):
+        r = slice(offsets[k], offsets[k + 1])
+        H[r, k * N_STATES:(k + 1) * N_STATES] = step["H"]
+        R[r, r] = step["R"]
+    residual = np.concatenate([step["z_lin"] for step in steps]) - H @ mean.reshape(-1)
+    S = H @ C @ H.T + R
+    return float(residual @ np.linalg.solve(S, residual) + np.linalg.slogdet(2.0 * np.pi * S)[1])
+
+
 def _dense_correction(A, b, x):
     """δ with x + δ the least-squares solution: the solve on the residual keeps its precision.
 
@@ -122,6 +156,19 @@ def test_rts_equals_the_dense_solve(short_drive, start_s, stop_s, factor):
     np.testing.assert_array_equal(xs[-1], result.x[-1])  # the last smoothed state is the filtered one
 
 
+@pytest.mark.parametrize("start_s, stop_s", [(5.0, 5.12), (22.0, 22.12)], ids=["standing", "moving"])
+def test_log_likelihood_is_the_measurements_joint_density(short_drive, start_s, stop_s):
+    """The filter's -2 log L (prediction errors, every update) is the joint Gaussian density of all the
+    measurements on its linearisation, what ``tuning`` maximises over a_lf's σ."""
+    run, pre, inputs, folder = short_drive
+    window = _window(inputs, start_s, stop_s)
+    result = forward_filter(run.model, window, keep_steps=True)
+    from kalman_baseline.filter import initial_state
+
+    x0, P0 = initial_state(run.model, window, result.steps[0]["t"])
+    assert abs(result.neg2_log_likelihood - _joint_density(result, x0, P0)) < ATOL_LIKELIHOOD
+
+
 @pytest.mark.parametrize("l2_ratio", [1.0, 2.5], ids=["L2-as-L1", "L2-noisier"])
 def test_fast_filter_equals_the_plain_one(short_drive, l2_ratio):
     run, pre, inputs, folder = short_drive
@@ -134,6 +181,7 @@ def test_fast_filter_equals_the_plain_one(short_drive, l2_ratio):
     assert (np.abs(fast.P - plain.P) / (scale[:, :, None] * scale[:, None, :])).max() < RTOL_FAST_COV
     np.testing.assert_array_equal(fast.status, plain.status)
     np.testing.assert_allclose(fast.nis, plain.nis, rtol=1e-5)
+    assert abs(fast.neg2_log_likelihood - plain.neg2_log_likelihood) < ATOL_FAST_LIKELIHOOD
 
 
 def test_accuracy_and_honest_uncertainty_on_a_drive(short_drive):

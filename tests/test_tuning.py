@@ -7,6 +7,7 @@ import pytest
 from phasefusion import cli
 from phasefusion.gnss.preprocess import PreprocessOptions, preprocess
 from phasefusion.run import load_run, read_model_file
+from phasefusion.sim import scenarios
 from phasefusion.sim.scenarios import MODEL_SCENARIO_PARAMETERS
 from phasefusion.tuning import (accelerometer_noise, autocorrelation, fit_gauss_markov, fit_random_walk,
                                 identify_run, phase_noise, structure_function)
@@ -21,6 +22,9 @@ RTOL_AGAINST_REALISATION = 0.15  # tune's time constant vs the same fit on the t
 RTOL_NOISE = 0.02  # 60 000 samples: the variance's own scatter is 0.6 %
 RTOL_L2_RATIO = 0.05  # 60 s at 5 Hz of thermal noise (measured 2.54; 2.47-2.57 on three other drives)
 RTOL_PHASE_NOISE = 0.05  # 30 s of 20 Hz residuals; measured within 2.2 % on seeds 800-802
+# a_lf below R̂'s detection limit, σ by the likelihood: the median over five 60 s runs (measured 5 % off;
+# single runs 0.76-1.24 σ_true, a 60 s realisation of a 6 s process holds ten independent values)
+RTOL_LF_BY_LIKELIHOOD = 0.20
 
 
 def test_structure_function_of_a_random_walk():
@@ -75,6 +79,29 @@ def test_tune_recovers_the_model_scenario(tmp_path_factory):
     true_tc = 1 / MODEL_SCENARIO_PARAMETERS["lf_rate_per_s"]
     assert np.median(time_constants) == pytest.approx(true_tc, rel=RTOL_TIME_CONSTANT)
     assert np.median(accel_sigmas) == pytest.approx(MODEL_SCENARIO_PARAMETERS["accel_sigma_mps2"], rel=RTOL_NOISE)
+
+
+@pytest.mark.slow
+def test_likelihood_finds_an_a_lf_too_small_for_the_autocorrelation(tmp_path_factory, monkeypatch):
+    """The model scenario with a_lf of σ 2 mm/s² and 1/B 6 s (a tenth of the run, as tune holds it):
+    R̂ cannot see it, its detection limit is several times too large, and the likelihood recovers σ."""
+    sigma_true = 0.002
+    monkeypatch.setitem(scenarios.MODEL_SCENARIO_PARAMETERS, "lf_sigma_mps2", sigma_true)
+    monkeypatch.setitem(scenarios.MODEL_SCENARIO_PARAMETERS, "lf_rate_per_s", 1.0 / 6.0)
+    sigmas = []
+    for seed in range(720, 725):
+        result, meta, folder = simulated(tmp_path_factory, "model", seed, duration_s=60.0)
+        run = load_run(result.run_toml)
+        tuning = identify_run(run, preprocess(run, PreprocessOptions(troposphere="none")))
+        assert not tuning.lf_detected
+        tried, neg2_log_likelihood = tuning.lf_likelihood
+        limit = tried.max()  # the search starts from the detection limit
+        assert limit > 2.0 * sigma_true
+        best = int(np.argmin(neg2_log_likelihood))
+        assert 0 < best < tried.size - 1  # a maximum inside the range searched, not at a bound
+        assert tuning.lf_sigma_mps2 == pytest.approx(tried[best], rel=0.1)
+        sigmas.append(tuning.lf_sigma_mps2)
+    assert np.median(sigmas) == pytest.approx(sigma_true, rel=RTOL_LF_BY_LIKELIHOOD)
 
 
 def test_tune_command_writes_a_model_the_filter_takes(tmp_path_factory, tmp_path, capsys):
