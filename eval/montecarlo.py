@@ -50,11 +50,13 @@ def result_path(out_dir: str | os.PathLike, seed: int) -> Path:
     return Path(out_dir) / "runs" / f"seed-{seed}.json"
 
 
-def _identity(scenario: str, duration_s: float, estimators, model: dict | None = None) -> dict:
+def _identity(scenario: str, duration_s: float, estimators, model: dict | None = None, tune: bool = False) -> dict:
     """What makes two results members of the same Monte Carlo (the number of runs does not)."""
     identity = {"scenario": scenario, "duration_s": float(duration_s), "estimators": list(estimators)}
     if model is not None:
         identity["model"] = model
+    if tune:
+        identity["tune"] = True
     return identity
 
 
@@ -65,7 +67,8 @@ def model_table(path) -> dict:
     return model_to_table(read_model_file(path))
 
 
-def read_result(path: str | os.PathLike, scenario: str, seed: int, duration_s: float, estimators) -> dict | None:
+def read_result(path: str | os.PathLike, scenario: str, seed: int, duration_s: float, estimators,
+                tune: bool = False) -> dict | None:
     """The result of a finished seed, or None when the file is missing, partial, corrupt or of another run."""
     try:
         result = json.loads(Path(path).read_text(encoding="utf-8"))
@@ -74,6 +77,8 @@ def read_result(path: str | os.PathLike, scenario: str, seed: int, duration_s: f
     if not isinstance(result, dict) or result.get("format") != RESULT_FORMAT or result.get("seed") != seed:
         return None
     if {k: result.get(k) for k in ("scenario", "duration_s")} != {"scenario": scenario, "duration_s": duration_s}:
+        return None
+    if ("tuned" in result) != tune:
         return None
     metrics = result.get("estimators")
     if not isinstance(metrics, dict) or sorted(metrics) != sorted(estimators):
@@ -112,7 +117,8 @@ def _facts(meta: dict, pre, samples: int, options) -> dict:
 
 
 def run_seed(scenario: str, seed: int, duration_s: float | None, out_dir: str | os.PathLike,
-             estimators=DEFAULT_ESTIMATORS, overwrite: bool = True, model: dict | None = None) -> Path:
+             estimators=DEFAULT_ESTIMATORS, overwrite: bool = True, model: dict | None = None,
+             tune: bool = False) -> Path:
     """Simulate one seed, preprocess once, run the estimators, score them against the truth.
 
     Args:
@@ -125,11 +131,13 @@ def run_seed(scenario: str, seed: int, duration_s: float | None, out_dir: str | 
             worker died, when the first run had already finished).
         model: every model parameter (``model_table``), e.g. tuned once on a calibration drive, for
             every seed; None: the simulated run's own.
+        tune: each seed's noise parameters identified on itself (``phasefusion.tuning.identify_run``,
+            what ``phasefusion tune`` writes) before the estimators run; they are kept in the result.
 
     Returns:
         The path of the result file: {"format", "scenario", "seed", "duration_s", "estimators":
         {name: eval.metrics.against_truth(...)}, "timings_s": {stage: s}, "facts": {...},
-        "worker": {"host", "pid"}}.
+        "worker": {"host", "pid"}}, and with ``tune`` "tuned": the identified parameters.
     """
     from eval.metrics import against_truth
     from phasefusion.gnss.preprocess import preprocess, run_options
@@ -139,7 +147,7 @@ def run_seed(scenario: str, seed: int, duration_s: float | None, out_dir: str | 
     duration_s = float(SCENARIOS[scenario][1] if duration_s is None else duration_s)
     estimators = list(estimators)
     target = result_path(out_dir, seed)
-    if not overwrite and read_result(target, scenario, seed, duration_s, estimators) is not None:
+    if not overwrite and read_result(target, scenario, seed, duration_s, estimators, tune) is not None:
         return target
     timings, metrics = {}, {}
     start = clock = time.perf_counter()
@@ -160,6 +168,16 @@ def run_seed(scenario: str, seed: int, duration_s: float | None, out_dir: str | 
         pre = preprocess(run, options)
         lap("preprocess")
         state_model = run.model if model is None else model_from_table("the Monte Carlo's model", model)
+        tuned = None
+        if tune:
+            from phasefusion.tuning import identify_run
+
+            tuning = identify_run(run, pre)
+            state_model = tuning.apply(state_model)
+            tuned = {"alpha_m2ps5": list(tuning.alpha_m2ps5), "lf_rate_per_s": tuning.lf_rate_per_s,
+                     "lf_sigma_mps2": tuning.lf_sigma_mps2, "lf_detected": tuning.lf_detected,
+                     "phase_sigma_m": list(tuning.phase_sigma_m), "accel_sigma_mps2": tuning.accel_sigma_mps2}
+            lap("tune")
         for name in estimators:
             solution = _solve(name, run, pre, state_model)
             lap(name)
@@ -170,6 +188,8 @@ def run_seed(scenario: str, seed: int, duration_s: float | None, out_dir: str | 
     result = {"format": RESULT_FORMAT, "scenario": scenario, "seed": seed, "duration_s": duration_s,
               "estimators": metrics, "timings_s": timings, "facts": _facts(meta, pre, samples, options),
               "worker": {"host": platform.node(), "pid": os.getpid()}}
+    if tuned is not None:
+        result["tuned"] = tuned
     target.parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(target) as tmp:
         tmp.write_text(json.dumps(result, indent=1) + "\n", encoding="utf-8")
@@ -253,14 +273,15 @@ def _start_folder(out: Path, identity: dict, resume: bool) -> None:
         tmp.write_text(json.dumps({"format": CONFIG_FORMAT, **identity}, indent=1) + "\n", encoding="utf-8")
 
 
-def _run_all(client, todo, scenario, duration, out, estimators, progress, runs, done, model) -> dict:
+def _run_all(client, todo, scenario, duration, out, estimators, progress, runs, done, model, tune) -> dict:
     """Submit one task per seed and read each result as it lands; returns {seed: error} of the failed."""
     from distributed import as_completed
     from tqdm.auto import tqdm
 
     token = os.urandom(4).hex()  # two Monte Carlos on one scheduler must not share task keys
     futures = [client.submit(run_seed, scenario, seed, duration, str(out), estimators, overwrite=False,
-                             model=model, pure=False, key=f"seed-{seed}-{scenario}-{token}") for seed in todo]
+                             model=model, tune=tune, pure=False, key=f"seed-{seed}-{scenario}-{token}")
+               for seed in todo]
     seed_of = {future.key: seed for future, seed in zip(futures, todo)}
     pending = as_completed(futures)
     del futures  # as_completed holds each future only until it is yielded
@@ -270,7 +291,7 @@ def _run_all(client, todo, scenario, duration, out, estimators, progress, runs, 
             seed = seed_of[future.key]
             try:
                 future.result()
-                result = read_result(result_path(out, seed), scenario, seed, duration, estimators)
+                result = read_result(result_path(out, seed), scenario, seed, duration, estimators, tune)
                 if result is None:
                     raise PhasefusionError(result_path(out, seed), "missing after its run finished: the workers "
                                                                    "must see the output folder under the same path")
@@ -289,7 +310,7 @@ def _run_all(client, todo, scenario, duration, out, estimators, progress, runs, 
 def montecarlo(scenario: str, runs: int, out_dir: str | os.PathLike, duration_s: float | None = None,
                scheduler: str | None = None, workers: int | None = None, resume: bool = False,
                estimators=DEFAULT_ESTIMATORS, progress: bool = True,
-               connect_timeout_s: float = CONNECT_TIMEOUT_S, model_file=None) -> dict:
+               connect_timeout_s: float = CONNECT_TIMEOUT_S, model_file=None, tune: bool = False) -> dict:
     """Monte Carlo of seeds 0 … runs−1 of a scenario, as Dask tasks; the summary dict (also summary.json).
 
     Args:
@@ -304,19 +325,23 @@ def montecarlo(scenario: str, runs: int, out_dir: str | os.PathLike, duration_s:
         progress: a progress bar over the runs.
         connect_timeout_s: how long to try reaching ``scheduler``.
         model_file: a model file for every seed (as ``tune`` writes it); None: each run's own model.
+        tune: each seed tuned on itself (``run_seed``); not with ``model_file``.
 
     Raises:
         PhasefusionError: bad arguments, an unreachable scheduler, or a folder of another Monte Carlo.
     """
     duration, estimators = _checked_arguments(scenario, runs, duration_s, workers, estimators)
+    if tune and model_file is not None:
+        raise PhasefusionError(model_file, "a model file for every seed and each seed tuned on itself exclude "
+                                           "each other: give --model or --tune")
     out = Path(out_dir).resolve()
     model = None if model_file is None else model_table(model_file)
-    identity = _identity(scenario, duration, estimators, model)
+    identity = _identity(scenario, duration, estimators, model, tune)
     _check_folder(out, identity, resume)
     done = {}
     if resume:
         for seed in range(runs):
-            result = read_result(result_path(out, seed), scenario, seed, duration, estimators)
+            result = read_result(result_path(out, seed), scenario, seed, duration, estimators, tune)
             if result is not None:
                 done[seed] = result
     todo = [seed for seed in range(runs) if seed not in done]
@@ -326,7 +351,7 @@ def montecarlo(scenario: str, runs: int, out_dir: str | os.PathLike, duration_s:
     if todo:  # nothing to run: no cluster started, no scheduler contacted
         with _client(scheduler, workers, connect_timeout_s) as (client, where):
             _start_folder(out, identity, resume)
-            failed = _run_all(client, todo, scenario, duration, out, estimators, progress, runs, done, model)
+            failed = _run_all(client, todo, scenario, duration, out, estimators, progress, runs, done, model, tune)
     else:
         _start_folder(out, identity, resume)
     execution = dict(where, wall_s=time.perf_counter() - start, submitted=len(todo), skipped=skipped)
@@ -346,6 +371,8 @@ def add_montecarlo_parser(subparsers):
     parser.add_argument("--estimators", default=",".join(DEFAULT_ESTIMATORS), metavar="LIST",
                         help=f"comma-separated, of {','.join(ESTIMATORS)} [{','.join(DEFAULT_ESTIMATORS)}]")
     parser.add_argument("--model", metavar="FILE", help="model parameters for every seed (as `tune` writes them)")
+    parser.add_argument("--tune", action="store_true",
+                        help="each seed's noise parameters identified on itself first, as `phasefusion tune` would")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.set_defaults(handler=cmd_montecarlo)
     return parser
@@ -356,7 +383,7 @@ def cmd_montecarlo(args) -> int:
     estimators = [name.strip() for name in args.estimators.split(",") if name.strip()]
     summary = montecarlo(args.scenario, args.runs, args.out, duration_s=args.duration, scheduler=args.scheduler,
                          workers=args.workers, resume=args.resume, estimators=estimators, progress=not args.quiet,
-                         model_file=args.model)
+                         model_file=args.model, tune=args.tune)
     execution = summary["execution"]
     print(f"runs      {summary['completed']} of {summary['runs']} complete ({execution['skipped']} resumed, "
           f"{execution['submitted']} run on {execution['scheduler'] or 'no cluster'} in {execution['wall_s']:.1f} s)")

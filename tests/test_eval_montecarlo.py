@@ -22,7 +22,8 @@ from eval.metrics import against_truth
 from kalman_baseline.solve import filter_run
 from phasefusion.errors import PhasefusionError
 from phasefusion.gnss.preprocess import preprocess
-from phasefusion.run import load_run
+from phasefusion.run import load_run, read_model_file
+from phasefusion.tuning import identify_run
 
 from .simruns import simulated
 
@@ -36,17 +37,18 @@ TWENTY = 20
 # still for its first 10 s, so 20 s is the shortest with driving in it (to 100 km/h, then braking).
 TWENTY_DURATION_S = {"model": 10.0, "paper": 20.0}
 ESTIMATORS = ("filter", "batch")
-# paper runs with one model for all, as a user would: the median of tune on paper seeds 100-104 (900 s)
+# paper runs each tuned on itself, as a user runs `phasefusion tune` on a drive before `filter` or `smooth`
+# (eval/models/paper.toml, one model for all, is what the README's example uses)
 PAPER_MODEL = Path(mc.__file__).with_name("models") / "paper.toml"
-PAPER_XFAIL = pytest.mark.xfail(strict=True, reason=(
-    "paper, 20 × 20 s, model the median of tune on paper seeds 100-104 with the accelerometer restored "
-    "and the road's grade coupled to v_u (measured 2026-12-14): horizontal position and speed are "
-    "inside the band for both (filter e/n 0.949/0.953, speed 0.969; batch 0.955/0.932, 0.960; NEES "
-    "position 2.90 [2.89, 3.12] and 3.11 [2.80, 3.21]); the velocity is not: ve/vn 0.968/0.978 and "
-    "0.964/0.956, vu 0.996 and 0.995, NEES velocity 2.10 [2.87, 3.14] and 2.33 [2.85, 3.15]. The vertical "
-    "has no accelerometer of its own, and a random-walk acceleration on a smooth road profile makes "
-    "σ(v_u) too large; half of each 20 s run stands still, where the horizontal velocity's σ from the "
-    "Gauss-Markov a_lf is more than its error"))
+PAPER_VERTICAL = ("paper, 20 × 20 s, each seed tuned on itself (measured 2026-12-14): the vertical velocity's "
+                  "σ is too large. Filter: e/n/u 0.954/0.955/0.969, ve/vn 0.950/0.961, speed 0.942, but vu 0.978 "
+                  "(band 0.93-0.97); its NEES are inside their bands (position 2.86 [2.85, 3.16], velocity 2.63 "
+                  "[2.55, 3.49]). Batch: e/n/u 0.956/0.938/0.961, ve/vn 0.955/0.950, speed 0.950, but vu 0.995 and "
+                  "NEES velocity 2.45 [2.72, 3.29] (position 3.01 [2.62, 3.41]). The vertical has no accelerometer "
+                  "of its own, and the random-walk acceleration whose α_u tune fits to a smooth road profile "
+                  "(waves of 80-120 m) and to standstill (half of each run) is rougher than either")
+# the checks that fail on paper, each with its figure above; strict: one that starts passing is reported
+PAPER_XFAILS = {("filter", "coverage_k2"), ("batch", "coverage_k2"), ("batch", "nees")}
 
 
 def _result_text(out, seed):
@@ -106,6 +108,33 @@ def test_run_seed_scores_the_filter_as_an_independent_run_does(one_seed, tmp_pat
     assert result["facts"]["samples"] == expected["samples"] == 5001  # 5 s at 1 kHz, both ends
     assert result["facts"]["troposphere"] == result["facts"]["ionosphere"] == "none"
     assert result["timings_s"]["total"] >= result["timings_s"]["filter"] > 0.0
+
+
+@pytest.mark.parametrize("how", ["tune", "model file"])
+def test_run_seed_takes_a_model_file_or_tunes_each_seed_as_the_commands_do(tmp_path_factory, how):
+    """--tune: the seed's own `tune` before the estimators (kept in its result); --model: one file for all."""
+    out = tmp_path_factory.mktemp(f"one-seed-{how.replace(' ', '-')}")
+    table = mc.model_table(PAPER_MODEL) if how == "model file" else None
+    result = json.loads(mc.run_seed("model", 7, 5.0, out, estimators=("filter",), model=table,
+                                    tune=how == "tune").read_text(encoding="utf-8"))
+    simulation, meta, folder = simulated(tmp_path_factory, "model", 7, duration_s=5.0)
+    run = load_run(simulation.run_toml)
+    pre = preprocess(run)
+    if how == "tune":
+        tuning = identify_run(run, pre)
+        model = tuning.apply(run.model)
+        assert result["tuned"]["alpha_m2ps5"] == pytest.approx(list(tuning.alpha_m2ps5), rel=RTOL_METRICS)
+        assert result["tuned"]["lf_sigma_mps2"] == pytest.approx(tuning.lf_sigma_mps2, rel=RTOL_METRICS)
+    else:
+        model = read_model_file(PAPER_MODEL)
+        assert "tuned" not in result
+    expected = against_truth(filter_run(run, model, pre=pre).solution, run.truth)
+    untuned = against_truth(filter_run(run, pre=pre).solution, run.truth)
+    got = result["estimators"]["filter"]["columns"]
+    for column in ("e_m", "ve_mps", "speed_kmh"):
+        assert got[column]["median_sd"] == pytest.approx(expected["columns"][column]["median_sd"], rel=RTOL_METRICS)
+        assert got[column]["median_sd"] != pytest.approx(untuned["columns"][column]["median_sd"], rel=1e-3)
+    assert mc.read_result(out / "runs" / "seed-7.json", "model", 7, 5.0, ["filter"], tune=how != "tune") is None
 
 
 def test_read_result_refuses_partial_corrupt_and_foreign_files(one_seed, tmp_path):
@@ -182,6 +211,7 @@ def test_resume_reruns_only_the_missing_and_the_corrupt_seeds(tmp_path, submitte
     (dict(duration_s=float("nan")), "must lie between"),
     (dict(scheduler="tcp://127.0.0.1:1"), "tcp://127.0.0.1:1: no Dask scheduler reachable there within 1 s"),
     (dict(scheduler="no port"), "no port: not a Dask scheduler address"),
+    (dict(model_file=PAPER_MODEL, tune=True), "give --model or --tune"),
 ])
 def test_bad_arguments_are_one_line_errors_before_anything_is_written(tmp_path, kwargs, says):
     arguments = dict(scenario="model", runs=2, duration_s=2.0, connect_timeout_s=1.0, progress=False)
@@ -266,7 +296,7 @@ def twenty(request, tmp_path_factory):
     scenario = request.param
     out = tmp_path_factory.mktemp(f"montecarlo-{scenario}")
     call = dict(duration_s=TWENTY_DURATION_S[scenario], workers=2, estimators=ESTIMATORS, progress=False,
-                model_file=PAPER_MODEL if scenario == "paper" else None)
+                tune=scenario == "paper")
     summary = mc.montecarlo(scenario, TWENTY, out, **call)
     mtimes = {s: mc.result_path(out, s).stat().st_mtime_ns for s in range(TWENTY)}
     with pytest.MonkeyPatch.context() as patch:
@@ -285,6 +315,10 @@ def test_twenty_seeds_resume_does_no_work(twenty):
     assert {s: mc.result_path(out, s).stat().st_mtime_ns for s in range(TWENTY)} == mtimes
     assert resumed["metrics"] == summary["metrics"] and resumed["checks"] == summary["checks"]
     assert json.loads((out / "summary.json").read_text())["checks"] == summary["checks"]
+    if scenario == "paper":  # each seed tuned on itself: its own parameters are in its result
+        tuned = [json.loads(mc.result_path(out, s).read_text())["tuned"] for s in range(TWENTY)]
+        assert len({t["alpha_m2ps5"][2] for t in tuned}) == TWENTY
+        assert all(0.0 < t["lf_sigma_mps2"] < 0.01 for t in tuned)
 
 
 def _verdict(twenty, estimator, check):
@@ -293,15 +327,15 @@ def _verdict(twenty, estimator, check):
     return written["checks"][estimator][check]
 
 
-def _xfail_paper(request, twenty):
-    if twenty[0] == "paper":
-        request.applymarker(PAPER_XFAIL)
+def _xfail_paper(request, twenty, estimator, check):
+    if twenty[0] == "paper" and (estimator, check) in PAPER_XFAILS:
+        request.applymarker(pytest.mark.xfail(strict=True, reason=PAPER_VERTICAL))
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("estimator", ESTIMATORS)
 def test_twenty_seeds_k2_coverage_inside_95_plus_minus_2_percent(twenty, estimator, request):
-    _xfail_paper(request, twenty)
+    _xfail_paper(request, twenty, estimator, "coverage_k2")
     verdict = _verdict(twenty, estimator, "coverage_k2")
     pooled = {column: c["pooled"] for column, c in verdict["columns"].items()}
     assert all(mc.COVERAGE_BAND[0] <= p <= mc.COVERAGE_BAND[1] for p in pooled.values()), pooled
@@ -311,7 +345,7 @@ def test_twenty_seeds_k2_coverage_inside_95_plus_minus_2_percent(twenty, estimat
 @pytest.mark.slow
 @pytest.mark.parametrize("estimator", ESTIMATORS)
 def test_twenty_seeds_nees_inside_its_chi2_band(twenty, estimator, request):
-    _xfail_paper(request, twenty)
+    _xfail_paper(request, twenty, estimator, "nees")
     verdict = _verdict(twenty, estimator, "nees")
     for block, b in verdict["blocks"].items():
         assert b["lower"] <= b["mean"] <= b["upper"], (block, b)
