@@ -180,12 +180,14 @@ def _cmd_tune(args) -> int:
               "a_lf below the detection limit of the autocorrelation of GNSS-only minus accelerometer:\nB from "
               "the longest lag, sigma_lf by the filter's likelihood")
     comment = (f"identified by phasefusion tune from {run.path.name}: structure function (eq. 14) of the "
-               f"GNSS-only acceleration for alpha,\n{lf_how}, fixed phase residuals for phase_sigma_m, "
+               f"GNSS-only acceleration for alpha\n(the vertical's then by the filter's likelihood), {lf_how}, "
+               f"fixed phase residuals for phase_sigma_m, "
                f"phase_sigma_elev_m and phase_sigma_l2_ratio,\nthe accelerometers' structure function at lag 0 "
                f"for accel_sigma_mps2")
     path = write_model_file(model, args.out, comment=comment)
     a = tuning.alpha_m2ps5
-    print(f"alpha      E {a[0]:.4g}, N {a[1]:.4g}, U {a[2]:.4g} m²/s⁵ (acceleration random walk, eq. 13)")
+    print(f"alpha      E {a[0]:.4g}, N {a[1]:.4g}, U {a[2]:.4g} m²/s⁵ (acceleration random walk, eq. 13; U by "
+          "likelihood from the structure function's)")
     print(f"B          {tuning.lf_rate_per_s:.4g} 1/s (time constant {1 / tuning.lf_rate_per_s:.3g} s), "
           f"sigma_lf {tuning.lf_sigma_mps2:.4g} m/s² (eq. 16"
           + ("" if tuning.lf_detected else f"; below the detection limit {tuning.lf_likelihood[0].max():.3g} m/s² "

@@ -51,9 +51,12 @@ MAX_ALPHA_LAGS_WINDOWS = 8  # lags looked at: up to 1/B, within eight and sixtee
 MIN_ALPHA_LAGS_WINDOWS = 4  # and fitted up to Q̂'s peak, at least four windows (2 s)
 N_LAGS = 40
 MAX_GM_LAG_FRACTION = 0.1  # autocorrelation lags up to a tenth of the run
-# a_lf below R̂'s detection limit: σ by the likelihood, from the limit down to a hundredth of it, to 5 % in σ
+# a_lf below R̂'s detection limit: σ by the likelihood, from the limit down to a hundredth of it
 LF_LIKELIHOOD_SPAN = 100.0
-LF_LIKELIHOOD_XATOL = 0.05
+# α_U by the likelihood, from the structure function's down a thousandth (a standstill's is near zero)
+# and up thirty times
+ALPHA_UP_SPAN = (1000.0, 30.0)
+LIKELIHOOD_XATOL = 0.05  # in the logarithm: 5 %
 
 
 @dataclass(frozen=True)
@@ -69,6 +72,8 @@ class Tuning:
         lf_detected: False where R̂ could not see a_lf (``gauss_markov_parameters``' detection limit);
         lf_likelihood: then (σ_lf tried, the filter's -2 log L at each) of ``lf_sigma_by_likelihood``,
             which chose σ_lf; None where R̂'s fit gave it.
+        alpha_up_likelihood: (α_U tried, -2 log L at each) of ``alpha_up_by_likelihood``, which chose
+            α_U (the structure function's α_U, the search's start, is ``structure["up"]``'s fit).
     """
 
     alpha_m2ps5: tuple
@@ -80,6 +85,7 @@ class Tuning:
     accel_sigma_mps2: float
     lf_detected: bool = True
     lf_likelihood: tuple | None = None
+    alpha_up_likelihood: tuple | None = None
 
     def apply(self, model: StateModel) -> StateModel:
         return model.replace(accel_rw_psd_m2ps5=tuple(self.alpha_m2ps5), lf_rate_per_s=self.lf_rate_per_s,
@@ -273,12 +279,61 @@ def identify_run(run, pre: Preprocessed) -> Tuning:
             inputs.accel_xy_mps2[:, 0], inputs.accel_xy_mps2[:, 1], inputs.theta_rad))
     tuning = identify(pre, inputs.accel_t_rel_s, inputs.accel_xy_mps2[:, 0], inputs.accel_xy_mps2[:, 1],
                       inputs.theta_rad, inputs.accel_grade_coupling_per_s, grade_offset)
-    if tuning.lf_detected:
-        return tuning
-    sigma, profile = lf_sigma_by_likelihood(tuning.apply(run.model), inputs)
-    lags, r, _ = tuning.autocorrelation
-    return dataclasses.replace(tuning, lf_sigma_mps2=sigma, lf_likelihood=profile,
-                               autocorrelation=(lags, r, sigma**2 * np.exp(-tuning.lf_rate_per_s * lags)))
+    if not tuning.lf_detected:
+        sigma, profile = lf_sigma_by_likelihood(tuning.apply(run.model), inputs)
+        lags, r, _ = tuning.autocorrelation
+        tuning = dataclasses.replace(tuning, lf_sigma_mps2=sigma, lf_likelihood=profile,
+                                     autocorrelation=(lags, r, sigma**2 * np.exp(-tuning.lf_rate_per_s * lags)))
+    alpha_up, profile = alpha_up_by_likelihood(tuning.apply(run.model), inputs)
+    return dataclasses.replace(tuning, alpha_m2ps5=(*tuning.alpha_m2ps5[:2], alpha_up), alpha_up_likelihood=profile)
+
+
+def _likelihood_search(model: StateModel, inputs, replace, start: float, down: float, up: float):
+    """The value in [start / down, start · up] (searched in its logarithm, to ``LIKELIHOOD_XATOL``)
+    that maximises the filter's likelihood of all the run's measurements, model ``replace(value)``.
+
+    Returns:
+        (value, (values tried, -2 log L at each)) sorted by value; ``start`` is among those tried.
+    """
+    from kalman_baseline.fast import forward_filter_fast
+
+    tried = {}
+
+    def neg2_log_likelihood(log_value):
+        value = float(np.exp(log_value))
+        result = forward_filter_fast(replace(model, value), inputs, covariance="marginal")
+        tried[value] = result.neg2_log_likelihood
+        return result.neg2_log_likelihood
+
+    centre = np.log(start)
+    at_start = neg2_log_likelihood(centre)  # the start itself: a bound is never tried by the bounded search
+    best = optimize.minimize_scalar(neg2_log_likelihood, bounds=(centre - np.log(down), centre + np.log(up)),
+                                    method="bounded", options=dict(xatol=LIKELIHOOD_XATOL))
+    value = float(np.exp(best.x)) if best.fun <= at_start else start
+    values = np.array(sorted(tried))
+    return value, (values, np.array([tried[v] for v in values]))
+
+
+def alpha_up_by_likelihood(model: StateModel, inputs) -> tuple[float, tuple]:
+    """α_U that maximises the likelihood of all the run's measurements under the filter, searched
+    from the structure function's (``model.accel_rw_psd_m2ps5[2]``) down a ``ALPHA_UP_SPAN[0]``-th
+    and up ``ALPHA_UP_SPAN[1]`` times.
+
+    The vertical has no accelerometer: α_U alone sets how far the filter lets v_u and u move
+    between GNSS epochs, and so their σ. The structure function of the GNSS-only acceleration,
+    fitted over 0.5-8 s, reads a road's smooth height profile (waves of 80-120 m: Q̂ rises as τ²,
+    not τ) and a standstill's zero as a rougher random walk than they are at the 50 ms the filter
+    predicts over: on 20 s of `paper`, 20 seeds each tuned, v_u was covered 0.978 (filter) and
+    0.995 (batch) within 2σ and the batch's velocity NEES was 2.45 [2.72, 3.29]; with α_U from the
+    likelihood 0.953 and 0.974, NEES 2.81 (``eval.montecarlo``). The horizontal α matter little
+    where the accelerometers measure r̈, and stay the paper's.
+
+    Returns:
+        (α_U, (α_U tried, -2 log L at each)) sorted.
+    """
+    alpha = tuple(model.accel_rw_psd_m2ps5)
+    return _likelihood_search(model, inputs, lambda m, v: m.replace(accel_rw_psd_m2ps5=(alpha[0], alpha[1], v)),
+                              alpha[2], *ALPHA_UP_SPAN)
 
 
 def lf_sigma_by_likelihood(model: StateModel, inputs) -> tuple[float, tuple]:
@@ -295,22 +350,8 @@ def lf_sigma_by_likelihood(model: StateModel, inputs) -> tuple[float, tuple]:
     Returns:
         (σ_lf, (σ tried, -2 log L at each)) sorted by σ, the largest the detection limit.
     """
-    from kalman_baseline.fast import forward_filter_fast
-
-    tried = {}
-
-    def neg2_log_likelihood(log_sigma):
-        sigma = float(np.exp(log_sigma))
-        result = forward_filter_fast(model.replace(lf_sigma_mps2=sigma), inputs, covariance="marginal")
-        tried[sigma] = result.neg2_log_likelihood
-        return result.neg2_log_likelihood
-
-    upper = np.log(model.lf_sigma_mps2)
-    neg2_log_likelihood(upper)  # the limit itself, which the bounded search does not try
-    best = optimize.minimize_scalar(neg2_log_likelihood, bounds=(upper - np.log(LF_LIKELIHOOD_SPAN), upper),
-                                    method="bounded", options=dict(xatol=LF_LIKELIHOOD_XATOL))
-    sigmas = np.array(sorted(tried))
-    return float(np.exp(best.x)), (sigmas, np.array([tried[s] for s in sigmas]))
+    return _likelihood_search(model, inputs, lambda m, v: m.replace(lf_sigma_mps2=v), model.lf_sigma_mps2,
+                              LF_LIKELIHOOD_SPAN, 1.0)
 
 
 def identify(pre: Preprocessed, accel_t_rel_s, ax_mps2, ay_mps2, theta_rad, grade_coupling_per_s=None,
@@ -377,7 +418,9 @@ def identify(pre: Preprocessed, accel_t_rel_s, ax_mps2, ay_mps2, theta_rad, grad
 
 
 def write_plots(tuning: Tuning, folder) -> list:
-    """The paper's Fig. 1 analogue (structure functions with their fits) and the autocorrelation fit."""
+    """The paper's Fig. 1 analogue (structure functions with their fits), the autocorrelation fit, and
+    the likelihood profiles of what the filter's likelihood chose (``Tuning.lf_likelihood``,
+    ``alpha_up_likelihood``)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -389,8 +432,16 @@ def write_plots(tuning: Tuning, folder) -> list:
 
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    profile = tuning.lf_likelihood
-    fig, axes = plt.subplots(1, 2 if profile is None else 3, figsize=(12 if profile is None else 18, 4.5))
+    profiles = []  # (tried, -2 log L, chosen, what the search started from, its name, x label, title)
+    if tuning.lf_likelihood is not None:
+        profiles.append((*tuning.lf_likelihood, tuning.lf_sigma_mps2, tuning.lf_likelihood[0].max(),
+                         "detection limit of R̂", "σ_lf (m/s²)", "against σ_lf (B held)"))
+    tau_up, _, fit_up = tuning.structure["up"]
+    alpha_up_structure = float((fit_up[-1] - fit_up[0]) / (tau_up[-1] - tau_up[0]))
+    if tuning.alpha_up_likelihood is not None:
+        profiles.append((*tuning.alpha_up_likelihood, tuning.alpha_m2ps5[2], alpha_up_structure,
+                         "structure function's α_U", "α_U (m²/s⁵)", "against α_U"))
+    fig, axes = plt.subplots(1, 2 + len(profiles), figsize=(6 * (2 + len(profiles)), 4.5))
     colors = {"east": "tab:red", "north": "tab:orange", "up": "tab:purple"}
     for name, (tau, q, fit) in tuning.structure.items():
         axis = name.split()[0]
@@ -399,31 +450,31 @@ def write_plots(tuning: Tuning, folder) -> list:
                            label=f"{name}: Q̂(τ)")
             continue
         axes[0].loglog(tau, q, ".", color=colors[axis], label=f"{name}, GNSS-only: Q̂(τ)")
-        axes[0].loglog(tau, fit, "-", color=colors[axis], lw=1,
-                       label=f"{name}: fit, α = {tuning.alpha_m2ps5['enu'.index(axis[0])]:.3g} m²/s⁵")
+        alpha = alpha_up_structure if axis == "up" else tuning.alpha_m2ps5["enu".index(axis[0])]
+        axes[0].loglog(tau, fit, "-", color=colors[axis], lw=1, label=f"{name}: fit, α = {alpha:.3g} m²/s⁵"
+                       + (f" (by likelihood {tuning.alpha_m2ps5[2]:.3g})" if axis == "up" else ""))
     axes[0].set_xlabel("lag τ (s)")
     axes[0].set_ylabel("Q̂(τ) = mean (a(i) − a(i+τ))²  (m²/s⁴)")
-    axes[0].set_title("Structure functions, eq. (14): GNSS-only (fitted) and accelerometers")
+    axes[0].set_title("Structure functions, eq. (14): GNSS-only (fitted) and accelerometers", fontsize=10)
     axes[0].legend(fontsize=7)
     lags, r, fitted = tuning.autocorrelation
     axes[1].plot(lags, r, ".", label="R̂(τ), GNSS-only − accelerometer")
-    how = "fitted" if profile is None else "below the detection limit, σ by likelihood"
+    how = "fitted" if tuning.lf_detected else "below the detection limit, σ by likelihood"
     axes[1].plot(lags, fitted, "-", label=f"σ² e^(−Bτ) ({how}): 1/B = {1 / tuning.lf_rate_per_s:.2f} s, "
                                           f"σ = {tuning.lf_sigma_mps2:.4f} m/s²")
     axes[1].set_xlabel("lag τ (s)")
     axes[1].set_ylabel("autocovariance (m²/s⁴)")
-    axes[1].set_title("Gauss–Markov low-frequency acceleration, eq. (16)")
+    axes[1].set_title("Gauss–Markov low-frequency acceleration, eq. (16)", fontsize=10)
     axes[1].legend(fontsize=7, loc="upper right")
-    if profile is not None:
-        tried, neg2_log_likelihood = profile
-        axes[2].semilogx(tried, neg2_log_likelihood - neg2_log_likelihood.min(), "o-", ms=4)
-        axes[2].axvline(tuning.lf_sigma_mps2, color="tab:green", lw=1, label=f"chosen σ = {tuning.lf_sigma_mps2:.4f} m/s²")
-        axes[2].axvline(tried.max(), color="tab:red", ls="--", lw=1, label="detection limit of R̂")
-        axes[2].xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())  # decades only: no overlapping labels
-        axes[2].set_xlabel("σ_lf (m/s²)")
-        axes[2].set_ylabel("−2 log L − min")
-        axes[2].set_title("The filter's likelihood of all measurements against σ_lf (B held)")
-        axes[2].legend(fontsize=8)
+    for ax, (tried, neg2_log_likelihood, chosen, start, start_name, xlabel, title) in zip(axes[2:], profiles):
+        ax.semilogx(tried, neg2_log_likelihood - neg2_log_likelihood.min(), "o-", ms=4)
+        ax.axvline(chosen, color="tab:green", lw=1, label=f"chosen {chosen:.3g}")
+        ax.axvline(start, color="tab:red", ls="--", lw=1, label=f"{start_name} {start:.3g}")
+        ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())  # decades only: no overlapping labels
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel("−2 log L − min")
+        ax.set_title(f"The filter's likelihood of all measurements {title}", fontsize=10)
+        ax.legend(fontsize=8)
     path = folder / "structure_function.png"
     with atomic_path(path) as tmp:
         fig.savefig(tmp, format="png", dpi=110, bbox_inches="tight")

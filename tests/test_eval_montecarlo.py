@@ -38,17 +38,17 @@ TWENTY = 20
 TWENTY_DURATION_S = {"model": 10.0, "paper": 20.0}
 ESTIMATORS = ("filter", "batch")
 # paper runs each tuned on itself, as a user runs `phasefusion tune` on a drive before `filter` or `smooth`
-# (eval/models/paper.toml, one model for all, is what the README's example uses)
+# (eval/models/paper.toml, one model for all, is the README's --model example)
 PAPER_MODEL = Path(mc.__file__).with_name("models") / "paper.toml"
-PAPER_VERTICAL = ("paper, 20 × 20 s, each seed tuned on itself (measured 2026-12-14): the vertical velocity's "
-                  "σ is too large. Filter: e/n/u 0.954/0.955/0.969, ve/vn 0.950/0.961, speed 0.942, but vu 0.978 "
-                  "(band 0.93-0.97); its NEES are inside their bands (position 2.86 [2.85, 3.16], velocity 2.63 "
-                  "[2.55, 3.49]). Batch: e/n/u 0.956/0.938/0.961, ve/vn 0.955/0.950, speed 0.950, but vu 0.995 and "
-                  "NEES velocity 2.45 [2.72, 3.29] (position 3.01 [2.62, 3.41]). The vertical has no accelerometer "
-                  "of its own, and the random-walk acceleration whose α_u tune fits to a smooth road profile "
-                  "(waves of 80-120 m) and to standstill (half of each run) is rougher than either")
-# the checks that fail on paper, each with its figure above; strict: one that starts passing is reported
-PAPER_XFAILS = {("filter", "coverage_k2"), ("batch", "coverage_k2"), ("batch", "nees")}
+PAPER_VERTICAL = ("paper, 20 × 20 s, each seed tuned on itself (measured 2026-12-14): the smoothed vertical "
+                  "velocity's σ is too large, v_u covered 0.974 within 2σ (band 0.93-0.97); everything else is "
+                  "inside: e/n/u 0.957/0.938/0.946, ve/vn 0.955/0.948, speed 0.949, NEES position 3.17 "
+                  "[2.68, 3.34], velocity 2.81 [2.63, 3.39] (the filter passes: vu 0.953, NEES 2.95 and 3.06). "
+                  "The vertical has no accelerometer of its own; a random-walk acceleration is rougher than a "
+                  "smooth road profile (waves of 80-120 m) and a standstill (half of each run), and the "
+                  "smoother, which sees the heights on both sides, shows it more than the filter")
+# the check that fails on paper, with its figure above; strict: if it starts passing, it is reported
+PAPER_XFAILS = {("batch", "coverage_k2")}
 
 
 def _result_text(out, seed):
