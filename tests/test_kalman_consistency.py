@@ -52,3 +52,27 @@ def test_nees_and_coverage_over_twenty_seeds(tmp_path_factory):
     assert inside.mean() >= 0.85, (low, high, mean)  # 95 % expected; allow for the few first seconds
     overall = mean.mean(axis=0)
     assert np.all((overall > low) & (overall < high)), overall
+
+
+CRASH_SEEDS = (1, 2, 3)
+ISSUE_BAND = (0.90, 0.98)  # k = 2 on the realistic drives, tuned (issues 5 and 6)
+
+
+@pytest.mark.slow
+def test_tuned_crash_drives_cover_speed_and_position_within_90_to_98_percent(tmp_path_factory):
+    """Three `crash` drives (60 s), each tuned on itself: pooled k=2 coverage of e, n and speed, filter and
+    batch. With σ_lf at the autocorrelation's detection limit (before the likelihood chose it) speed
+    was covered 0.988 (filter) and 0.981 (batch); measured now 0.942 and 0.952."""
+    import json
+
+    from eval.montecarlo import run_seed
+
+    out = tmp_path_factory.mktemp("crash-tuned")
+    results = [json.loads(run_seed("crash", seed, 60.0, out, ("filter", "batch"), tune=True).read_text())
+               for seed in CRASH_SEEDS]
+    for estimator in ("filter", "batch"):
+        scored = [r["estimators"][estimator] for r in results]
+        samples = sum(s["samples"] for s in scored)
+        for column in ("e_m", "n_m", "speed_kmh"):
+            pooled = sum(s["columns"][column]["coverage_k2"] * s["samples"] for s in scored) / samples
+            assert ISSUE_BAND[0] <= pooled <= ISSUE_BAND[1], (estimator, column, pooled)
