@@ -174,9 +174,7 @@ def run_seed(scenario: str, seed: int, duration_s: float | None, out_dir: str | 
 
             tuning = identify_run(run, pre)
             state_model = tuning.apply(state_model)
-            tuned = {"alpha_m2ps5": list(tuning.alpha_m2ps5), "lf_rate_per_s": tuning.lf_rate_per_s,
-                     "lf_sigma_mps2": tuning.lf_sigma_mps2, "lf_detected": tuning.lf_detected,
-                     "phase_sigma_m": list(tuning.phase_sigma_m), "accel_sigma_mps2": tuning.accel_sigma_mps2}
+            tuned = tuning.parameters()
             lap("tune")
         for name in estimators:
             solution = _solve(name, run, pre, state_model)

@@ -184,9 +184,10 @@ def _store_covariance(out_P, row, P):
 
 @njit(cache=True)
 def _accel_segment(x, P, t_prev, times, z, coupling, alpha, B, sigma_lf, q_tau, r_var, out_x, out_P, start,
-                   pred_x, pred_P):
+                   pred_x, pred_P, neg2_log_likelihood):
     """Process accelerometer samples times[k], z[k] (grade couplings coupling[k]); write outputs
-    from row ``start``; returns t and the samples' Σ yᵀS⁻¹y + log det(2πS).
+    from row ``start``; returns t and neg2_log_likelihood plus each sample's yᵀS⁻¹y + log det(2πS)
+    (added in sample order, so however the samples are cut into pieces the sum is the same).
 
     out_P is (n, 12, 12) for full covariances, or (n, 13) for what a solution needs: the 12
     variances and the East-North velocity covariance (a gigabyte less for 900 000 samples).
@@ -194,7 +195,6 @@ def _accel_segment(x, P, t_prev, times, z, coupling, alpha, B, sigma_lf, q_tau, 
     give them zero rows to keep none.
     """
     keep_pred = pred_x.shape[0] > 0
-    neg2_log_likelihood = 0.0
     for k in range(times.shape[0]):
         _propagate(x, P, times[k] - t_prev, alpha, B, sigma_lf, q_tau)
         if keep_pred:
@@ -321,9 +321,8 @@ def _forward(model: StateModel, inputs: FilterInputs, differences: str, covarian
             ck_x[p], ck_P[p], ck_t[p] = x, P, t_prev
         a, b, j = start[p], stop[p], gnss[p]
         params = (alpha, piece_rate[p], piece_sigma[p], q_tau)
-        t_prev, part = _accel_segment(x, P, t_prev, t_acc[a:b], z_acc[a:b], coupling[a:b], *params, r_var, out_x,
-                                      out_P, a, no_x, no_P)
-        neg2_log_likelihood += part
+        t_prev, neg2_log_likelihood = _accel_segment(x, P, t_prev, t_acc[a:b], z_acc[a:b], coupling[a:b], *params,
+                                                     r_var, out_x, out_P, a, no_x, no_P, neg2_log_likelihood)
         if j < 0:
             continue
         epoch = inputs.gnss[j]
@@ -331,16 +330,15 @@ def _forward(model: StateModel, inputs: FilterInputs, differences: str, covarian
         if differences == "single":
             scale = np.ones(epoch.z_m.size) if epoch.freq is None else phase_variance_scale(model, epoch.freq)
             s, logdet = _sd_update(x, P, epoch.sat_ref_enu_m, epoch.sat_rov_enu_m, epoch.z_m, *weights, scale)
-            nis.append(s)
-            nis_dof.append(epoch.z_m.size)
-            neg2_log_likelihood += s + logdet
+            rows = epoch.z_m.size
         else:
             H, z_lin, R = gnss_linearization(model, x, epoch, differences)
             x, P, s, logdet = _update(x, P, H, z_lin - H @ x, R)
             x, P = np.ascontiguousarray(x), np.ascontiguousarray(P)
-            nis.append(s)
-            nis_dof.append(H.shape[0])
-            neg2_log_likelihood += s + logdet
+            rows = H.shape[0]
+        nis.append(s)
+        nis_dof.append(rows)
+        neg2_log_likelihood += s + logdet
         t_prev = gnss_t[j]
     checkpoints = None
     if keep:

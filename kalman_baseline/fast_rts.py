@@ -153,7 +153,7 @@ def _backward(ck_x, ck_P, ck_t, start, stop, gnss, piece_sigma, piece_rate, gnss
         x[:] = ck_x[p]
         P[:, :] = ck_P[p]
         t_prev, _ = _accel_segment(x, P, ck_t[p], t_acc[a:b], z_acc[a:b], coupling[a:b], alpha, B, sigma_lf, q_tau,
-                                   r_var, bx, bP, 0, bx_pred, bP_pred)
+                                   r_var, bx, bP, 0, bx_pred, bP_pred, 0.0)
         for k in range(m):
             dt[k] = t_acc[a + k] - (t_acc[a + k - 1] if k > 0 else ck_t[p])  # the Δt the kernel used
             for i in range(12):

@@ -92,7 +92,8 @@ def _update(x, P, H, y, R):
     x = x + K @ y
     A = np.eye(N_STATES) - K @ H
     P = A @ P @ A.T + K @ R @ K.T  # eq. (17) in Joseph form
-    logdet = float(np.linalg.slogdet(2.0 * np.pi * S)[1])
+    L = np.linalg.cholesky(S)  # S is a covariance: its factor gives log det (and fails loudly if it is not)
+    logdet = float(2.0 * np.sum(np.log(np.diag(L))) + S.shape[0] * np.log(2.0 * np.pi))
     return x, 0.5 * (P + P.T), float(y @ np.linalg.solve(S, y)), logdet
 
 

@@ -165,6 +165,11 @@ def _cmd_smooth(args) -> int:
     return EXIT_OK
 
 
+def _unresolved(search) -> str:
+    """What ``tune`` says of a likelihood search whose maximum is at the end of its range."""
+    return "; at the end of its search: the run is too short to resolve it" if search.at_bound else ""
+
+
 def _cmd_tune(args) -> int:
     """Identify the process noise (α per axis, Gauss-Markov B and σ) and write a model file."""
     from .gnss.preprocess import preprocess
@@ -186,12 +191,14 @@ def _cmd_tune(args) -> int:
                f"for accel_sigma_mps2")
     path = write_model_file(model, args.out, comment=comment)
     a = tuning.alpha_m2ps5
+    up = tuning.alpha_up_likelihood
     print(f"alpha      E {a[0]:.4g}, N {a[1]:.4g}, U {a[2]:.4g} m²/s⁵ (acceleration random walk, eq. 13; U by "
-          "likelihood from the structure function's)")
+          f"likelihood, the structure function's {up.start:.3g}{_unresolved(up)})")
+    lf = tuning.lf_likelihood
     print(f"B          {tuning.lf_rate_per_s:.4g} 1/s (time constant {1 / tuning.lf_rate_per_s:.3g} s), "
           f"sigma_lf {tuning.lf_sigma_mps2:.4g} m/s² (eq. 16"
-          + ("" if tuning.lf_detected else f"; below the detection limit {tuning.lf_likelihood[0].max():.3g} m/s² "
-             "of the autocorrelation, sigma by likelihood") + ")")
+          + ("" if lf is None else f"; below the detection limit {lf.start:.3g} m/s² of the autocorrelation, "
+                                   f"sigma by likelihood{_unresolved(lf)}") + ")")
     print(f"phase      {1e3 * tuning.phase_sigma_m[0]:.2f} mm + {1e3 * tuning.phase_sigma_m[1]:.2f} mm/sin(el) "
           f"per receiver on L1, {tuning.phase_sigma_m[2]:.2f} times that on L2 (from the fixed residuals)")
     print(f"accel σ    {tuning.accel_sigma_mps2:.4g} m/s² (eq. 14 at lag 0: the accelerometers' white noise)")

@@ -7,7 +7,8 @@ against lag τ (eq. 14),
 
 grows as α τ for a random walk (eq. 13), on top of a constant from white measurement noise; α is
 the slope of a weighted straight-line fit. The random walk is the model of r̈ itself (eq. 15), so
-α is fitted to the GNSS-only acceleration (the paper's red curve in Fig. 1) on every axis, over
+α is fitted to the GNSS-only acceleration (the paper's red curve in Fig. 1) on every axis (the
+vertical's then replaced by the filter's likelihood, ``phasefusion.likelihood``), over
 lags from the Savitzky-Golay window (below it the GNSS-only acceleration is smoothed) to the
 Gauss-Markov time constant 1/B (between eight and sixteen windows): the time scale on which the filter splits
 what the accelerometer measures between r̈ and a_lf, and so the scale on which the random walk has
@@ -42,6 +43,7 @@ from .gnss.preprocess import Preprocessed
 from .accel_restore import regular_stretches
 from .gnss.differences import epoch_designs
 from .gnss.qc import residuals_at_epoch_baselines
+from .likelihood import Profile, alpha_up_by_likelihood, lf_sigma_by_likelihood
 from .measurements import rotate_accelerometer
 from .model import StateModel
 
@@ -51,12 +53,6 @@ MAX_ALPHA_LAGS_WINDOWS = 8  # lags looked at: up to 1/B, within eight and sixtee
 MIN_ALPHA_LAGS_WINDOWS = 4  # and fitted up to Q̂'s peak, at least four windows (2 s)
 N_LAGS = 40
 MAX_GM_LAG_FRACTION = 0.1  # autocorrelation lags up to a tenth of the run
-# a_lf below R̂'s detection limit: σ by the likelihood, from the limit down to a hundredth of it
-LF_LIKELIHOOD_SPAN = 100.0
-# α_U by the likelihood, from the structure function's down a thousandth (a standstill's is near zero)
-# and up thirty times
-ALPHA_UP_SPAN = (1000.0, 30.0)
-LIKELIHOOD_XATOL = 0.05  # in the logarithm: 5 %
 
 
 @dataclass(frozen=True)
@@ -64,16 +60,17 @@ class Tuning:
     """Identified noise parameters and the curves behind them (for the Fig. 1 plot).
 
     Attributes:
-        alpha_m2ps5: (3,) α per axis E, N, U; lf_rate_per_s: B; lf_sigma_mps2: σ_lf.
+        alpha_m2ps5: (3,) α per axis E, N, U (U by the likelihood after ``identify_run``);
+            lf_rate_per_s: B; lf_sigma_mps2: σ_lf.
         structure: per axis name, (lags_s, Q̂, fitted line or None) of the structure function.
         autocorrelation: (lags_s, R̂, fitted exponential) of GNSS-only minus accelerometer.
         phase_sigma_m: (a, b, ρ) of σ² = ρ_f² (a² + b²/sin²(el)) per receiver, ρ_f = 1 on L1 and
             ρ on L2 (``phase_noise``); accel_sigma_mps2: the accelerometers' white noise.
         lf_detected: False where R̂ could not see a_lf (``gauss_markov_parameters``' detection limit);
-        lf_likelihood: then (σ_lf tried, the filter's -2 log L at each) of ``lf_sigma_by_likelihood``,
-            which chose σ_lf; None where R̂'s fit gave it.
-        alpha_up_likelihood: (α_U tried, -2 log L at each) of ``alpha_up_by_likelihood``, which chose
-            α_U (the structure function's α_U, the search's start, is ``structure["up"]``'s fit).
+        lf_likelihood: then the search that chose σ_lf below that limit (its start;
+            ``likelihood.lf_sigma_by_likelihood``); None where R̂'s fit gave σ_lf.
+        alpha_up_likelihood: the search that chose α_U (its start the structure function's;
+            ``likelihood.alpha_up_by_likelihood``); None from ``identify`` alone.
     """
 
     alpha_m2ps5: tuple
@@ -84,14 +81,20 @@ class Tuning:
     phase_sigma_m: tuple
     accel_sigma_mps2: float
     lf_detected: bool = True
-    lf_likelihood: tuple | None = None
-    alpha_up_likelihood: tuple | None = None
+    lf_likelihood: Profile | None = None
+    alpha_up_likelihood: Profile | None = None
 
     def apply(self, model: StateModel) -> StateModel:
         return model.replace(accel_rw_psd_m2ps5=tuple(self.alpha_m2ps5), lf_rate_per_s=self.lf_rate_per_s,
                              lf_sigma_mps2=self.lf_sigma_mps2, phase_sigma_m=self.phase_sigma_m[0],
                              phase_sigma_elev_m=self.phase_sigma_m[1], phase_sigma_l2_ratio=self.phase_sigma_m[2],
                              accel_sigma_mps2=self.accel_sigma_mps2)
+
+    def parameters(self) -> dict:
+        """The identified numbers (what ``apply`` sets, and whether a_lf was seen), JSON-able."""
+        return {"alpha_m2ps5": list(self.alpha_m2ps5), "lf_rate_per_s": self.lf_rate_per_s,
+                "lf_sigma_mps2": self.lf_sigma_mps2, "lf_detected": self.lf_detected,
+                "phase_sigma_m": list(self.phase_sigma_m), "accel_sigma_mps2": self.accel_sigma_mps2}
 
 
 def structure_function(a: np.ndarray, dt_s: float, lags_s) -> tuple[np.ndarray, np.ndarray]:
@@ -155,8 +158,9 @@ def gauss_markov_parameters(lags_s, r, support: int, n: int) -> tuple[float, flo
     √(Σ_|j|<support R̂(j)² / n) (Bartlett); where the fitted R at the first lag used is below twice
     that (an accelerometer whose low frequencies were restored, ``phasefusion.accel_restore``),
     σ² is set to twice the standard error, the largest a_lf the data could hide, and 1/B to the
-    longest lag looked at; ``identify_run`` then takes σ from the likelihood below that bound. (A fixed 1/B of 90 s instead, the longest lag of a 15-minute run, brought
-    `crash` (60 s) from 0.98-0.99 smoothed speed coverage to 0.95-0.97, but inside the 8 s outage of
+    longest lag looked at; ``identify_run`` then takes σ from the likelihood below that bound. (A
+    fixed 1/B of 90 s instead, the longest lag of a 15-minute run, brought `crash` (60 s) from
+    0.98-0.99 smoothed speed coverage to 0.95-0.97 with σ at the limit, but inside the 8 s outage of
     `outage` seed 13 (40 s) it left the smoother 16.8 cm off, with e / n / speed coverage
     0.99 / 0.39 / 0.57, against 6.0 cm and 1.00 with a tenth of the run: ``bench/outage_gap.py``.)
     """
@@ -269,7 +273,9 @@ def gnss_acceleration(pre: Preprocessed):
 
 
 def identify_run(run, pre: Preprocessed) -> Tuning:
-    """``identify`` on a run with an accelerometer, its samples and θ as the filter takes them (``filter_inputs``)."""
+    """``identify`` on a run with an accelerometer, its samples and θ as the filter takes them
+    (``filter_inputs``), then what the filter's likelihood chooses (``phasefusion.likelihood``):
+    α_U, and σ_lf where the autocorrelation cannot see a_lf."""
     from kalman_baseline.inputs import filter_inputs  # θ: course over ground + mounting yaw, or theta_deg
 
     inputs = filter_inputs(run, pre)
@@ -279,79 +285,17 @@ def identify_run(run, pre: Preprocessed) -> Tuning:
             inputs.accel_xy_mps2[:, 0], inputs.accel_xy_mps2[:, 1], inputs.theta_rad))
     tuning = identify(pre, inputs.accel_t_rel_s, inputs.accel_xy_mps2[:, 0], inputs.accel_xy_mps2[:, 1],
                       inputs.theta_rad, inputs.accel_grade_coupling_per_s, grade_offset)
+    # σ_lf first (with the structure function's α_U), then α_U: searched the other way round on
+    # crash seed 1 they move by 1e-4 and 1 %
     if not tuning.lf_detected:
-        sigma, profile = lf_sigma_by_likelihood(tuning.apply(run.model), inputs)
+        profile = lf_sigma_by_likelihood(tuning.apply(run.model), inputs)
         lags, r, _ = tuning.autocorrelation
-        tuning = dataclasses.replace(tuning, lf_sigma_mps2=sigma, lf_likelihood=profile,
-                                     autocorrelation=(lags, r, sigma**2 * np.exp(-tuning.lf_rate_per_s * lags)))
-    alpha_up, profile = alpha_up_by_likelihood(tuning.apply(run.model), inputs)
-    return dataclasses.replace(tuning, alpha_m2ps5=(*tuning.alpha_m2ps5[:2], alpha_up), alpha_up_likelihood=profile)
-
-
-def _likelihood_search(model: StateModel, inputs, replace, start: float, down: float, up: float):
-    """The value in [start / down, start · up] (searched in its logarithm, to ``LIKELIHOOD_XATOL``)
-    that maximises the filter's likelihood of all the run's measurements, model ``replace(value)``.
-
-    Returns:
-        (value, (values tried, -2 log L at each)) sorted by value; ``start`` is among those tried.
-    """
-    from kalman_baseline.fast import forward_filter_fast
-
-    tried = {}
-
-    def neg2_log_likelihood(log_value):
-        value = float(np.exp(log_value))
-        result = forward_filter_fast(replace(model, value), inputs, covariance="marginal")
-        tried[value] = result.neg2_log_likelihood
-        return result.neg2_log_likelihood
-
-    centre = np.log(start)
-    at_start = neg2_log_likelihood(centre)  # the start itself: a bound is never tried by the bounded search
-    best = optimize.minimize_scalar(neg2_log_likelihood, bounds=(centre - np.log(down), centre + np.log(up)),
-                                    method="bounded", options=dict(xatol=LIKELIHOOD_XATOL))
-    value = float(np.exp(best.x)) if best.fun <= at_start else start
-    values = np.array(sorted(tried))
-    return value, (values, np.array([tried[v] for v in values]))
-
-
-def alpha_up_by_likelihood(model: StateModel, inputs) -> tuple[float, tuple]:
-    """α_U that maximises the likelihood of all the run's measurements under the filter, searched
-    from the structure function's (``model.accel_rw_psd_m2ps5[2]``) down a ``ALPHA_UP_SPAN[0]``-th
-    and up ``ALPHA_UP_SPAN[1]`` times.
-
-    The vertical has no accelerometer: α_U alone sets how far the filter lets v_u and u move
-    between GNSS epochs, and so their σ. The structure function of the GNSS-only acceleration,
-    fitted over 0.5-8 s, reads a road's smooth height profile (waves of 80-120 m: Q̂ rises as τ²,
-    not τ) and a standstill's zero as a rougher random walk than they are at the 50 ms the filter
-    predicts over: on 20 s of `paper`, 20 seeds each tuned, v_u was covered 0.978 (filter) and
-    0.995 (batch) within 2σ and the batch's velocity NEES was 2.45 [2.72, 3.29]; with α_U from the
-    likelihood 0.953 and 0.974, NEES 2.81 (``eval.montecarlo``). The horizontal α matter little
-    where the accelerometers measure r̈, and stay the paper's.
-
-    Returns:
-        (α_U, (α_U tried, -2 log L at each)) sorted.
-    """
-    alpha = tuple(model.accel_rw_psd_m2ps5)
-    return _likelihood_search(model, inputs, lambda m, v: m.replace(accel_rw_psd_m2ps5=(alpha[0], alpha[1], v)),
-                              alpha[2], *ALPHA_UP_SPAN)
-
-
-def lf_sigma_by_likelihood(model: StateModel, inputs) -> tuple[float, tuple]:
-    """σ_lf below the detection limit (``model.lf_sigma_mps2``) that maximises the likelihood of all
-    the run's measurements under the filter (``FilterResult.neg2_log_likelihood``), B held.
-
-    Where R̂ cannot see a_lf its detection limit is only a bound, the largest a_lf the data could
-    hide, and taken as the estimate it made the filter's velocity σ too large on short runs (`crash`,
-    60 s: speed covered 0.98-0.99 within 2σ). The likelihood sees what R̂ averages away: over the run,
-    the GNSS positions against the twice-integrated accelerometer. It is flat along 2Bσ² (a_lf's
-    driving noise, which is what the filter feels within 1/B), so B stays at the detection limit's
-    and σ alone is searched, in ln σ from the limit down to a ``LF_LIKELIHOOD_SPAN``-th of it.
-
-    Returns:
-        (σ_lf, (σ tried, -2 log L at each)) sorted by σ, the largest the detection limit.
-    """
-    return _likelihood_search(model, inputs, lambda m, v: m.replace(lf_sigma_mps2=v), model.lf_sigma_mps2,
-                              LF_LIKELIHOOD_SPAN, 1.0)
+        fitted = profile.chosen**2 * np.exp(-tuning.lf_rate_per_s * lags)
+        tuning = dataclasses.replace(tuning, lf_sigma_mps2=profile.chosen, lf_likelihood=profile,
+                                     autocorrelation=(lags, r, fitted))
+    profile = alpha_up_by_likelihood(tuning.apply(run.model), inputs)
+    return dataclasses.replace(tuning, alpha_m2ps5=(*tuning.alpha_m2ps5[:2], profile.chosen),
+                               alpha_up_likelihood=profile)
 
 
 def identify(pre: Preprocessed, accel_t_rel_s, ax_mps2, ay_mps2, theta_rad, grade_coupling_per_s=None,
@@ -432,15 +376,11 @@ def write_plots(tuning: Tuning, folder) -> list:
 
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    profiles = []  # (tried, -2 log L, chosen, what the search started from, its name, x label, title)
+    profiles = []  # (search, its start's name, x label, title)
     if tuning.lf_likelihood is not None:
-        profiles.append((*tuning.lf_likelihood, tuning.lf_sigma_mps2, tuning.lf_likelihood[0].max(),
-                         "detection limit of R̂", "σ_lf (m/s²)", "against σ_lf (B held)"))
-    tau_up, _, fit_up = tuning.structure["up"]
-    alpha_up_structure = float((fit_up[-1] - fit_up[0]) / (tau_up[-1] - tau_up[0]))
+        profiles.append((tuning.lf_likelihood, "detection limit of R̂", "σ_lf (m/s²)", "against σ_lf (B held)"))
     if tuning.alpha_up_likelihood is not None:
-        profiles.append((*tuning.alpha_up_likelihood, tuning.alpha_m2ps5[2], alpha_up_structure,
-                         "structure function's α_U", "α_U (m²/s⁵)", "against α_U"))
+        profiles.append((tuning.alpha_up_likelihood, "structure function's α_U", "α_U (m²/s⁵)", "against α_U"))
     fig, axes = plt.subplots(1, 2 + len(profiles), figsize=(6 * (2 + len(profiles)), 4.5))
     colors = {"east": "tab:red", "north": "tab:orange", "up": "tab:purple"}
     for name, (tau, q, fit) in tuning.structure.items():
@@ -450,9 +390,10 @@ def write_plots(tuning: Tuning, folder) -> list:
                            label=f"{name}: Q̂(τ)")
             continue
         axes[0].loglog(tau, q, ".", color=colors[axis], label=f"{name}, GNSS-only: Q̂(τ)")
-        alpha = alpha_up_structure if axis == "up" else tuning.alpha_m2ps5["enu".index(axis[0])]
+        up = axis == "up" and tuning.alpha_up_likelihood is not None
+        alpha = tuning.alpha_up_likelihood.start if up else tuning.alpha_m2ps5["enu".index(axis[0])]
         axes[0].loglog(tau, fit, "-", color=colors[axis], lw=1, label=f"{name}: fit, α = {alpha:.3g} m²/s⁵"
-                       + (f" (by likelihood {tuning.alpha_m2ps5[2]:.3g})" if axis == "up" else ""))
+                       + (f" (by likelihood {tuning.alpha_m2ps5[2]:.3g})" if up else ""))
     axes[0].set_xlabel("lag τ (s)")
     axes[0].set_ylabel("Q̂(τ) = mean (a(i) − a(i+τ))²  (m²/s⁴)")
     axes[0].set_title("Structure functions, eq. (14): GNSS-only (fitted) and accelerometers", fontsize=10)
@@ -466,10 +407,13 @@ def write_plots(tuning: Tuning, folder) -> list:
     axes[1].set_ylabel("autocovariance (m²/s⁴)")
     axes[1].set_title("Gauss–Markov low-frequency acceleration, eq. (16)", fontsize=10)
     axes[1].legend(fontsize=7, loc="upper right")
-    for ax, (tried, neg2_log_likelihood, chosen, start, start_name, xlabel, title) in zip(axes[2:], profiles):
-        ax.semilogx(tried, neg2_log_likelihood - neg2_log_likelihood.min(), "o-", ms=4)
-        ax.axvline(chosen, color="tab:green", lw=1, label=f"chosen {chosen:.3g}")
-        ax.axvline(start, color="tab:red", ls="--", lw=1, label=f"{start_name} {start:.3g}")
+    for ax, (search, start_name, xlabel, title) in zip(axes[2:], profiles):
+        finite = np.isfinite(search.neg2_log_likelihood)
+        ax.semilogx(search.values[finite], search.neg2_log_likelihood[finite] - search.neg2_log_likelihood.min(),
+                    "o-", ms=4)
+        ax.axvline(search.chosen, color="tab:green", lw=1,
+                   label=f"chosen {search.chosen:.3g}" + (" (at the search's bound)" if search.at_bound else ""))
+        ax.axvline(search.start, color="tab:red", ls="--", lw=1, label=f"{start_name} {search.start:.3g}")
         ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())  # decades only: no overlapping labels
         ax.set_xlabel(xlabel)
         ax.set_ylabel("−2 log L − min")

@@ -146,9 +146,10 @@ def test_rts_through_an_outage_cut_into_pieces(clean_inputs, bridge_sigma_mps2):
     window = _bridged(_window(inputs, 12.0, 24.0, gap_s), gap_s, bridge_sigma_mps2)
     x_plain, P_plain = rts_smooth(forward_filter(model, window, keep_steps=True))
     forward, x_s, P_s = rts_smooth_fast(model, window, covariance="full", chunk_samples=CHUNK_SAMPLES)
-    _, x_uncut, P_uncut = rts_smooth_fast(model, window, covariance="full")
+    uncut, x_uncut, P_uncut = rts_smooth_fast(model, window, covariance="full")
     np.testing.assert_array_equal(x_s, x_uncut)  # checkpoints inside the gap change no arithmetic
     np.testing.assert_array_equal(P_s, P_uncut)
+    assert forward.neg2_log_likelihood == uncut.neg2_log_likelihood  # summed in the same order
     assert np.abs(x_s[:, :3] - x_plain[:, :3]).max() < ATOL_MEAN_SD_M
     assert _in_sigmas(x_s, x_plain, P_plain) < RTOL_MEAN_SIGMA
     assert _relative_to_sigmas(P_s, P_plain) < RTOL_COV_SD

@@ -156,13 +156,18 @@ def test_rts_equals_the_dense_solve(short_drive, start_s, stop_s, factor):
     np.testing.assert_array_equal(xs[-1], result.x[-1])  # the last smoothed state is the filtered one
 
 
-@pytest.mark.parametrize("start_s, stop_s", [(5.0, 5.12), (22.0, 22.12)], ids=["standing", "moving"])
-def test_log_likelihood_is_the_measurements_joint_density(short_drive, start_s, stop_s):
+@pytest.mark.parametrize("start_s, stop_s, differences, accelerometer", [
+    (5.0, 5.12, "single", True), (22.0, 22.12, "single", True), (5.0, 5.12, "double", True),
+    (5.0, 7.0, "single", False),  # GNSS-only: 40 epochs
+], ids=["standing", "moving", "double-differences", "gnss-only"])
+def test_log_likelihood_is_the_measurements_joint_density(short_drive, start_s, stop_s, differences, accelerometer):
     """The filter's -2 log L (prediction errors, every update) is the joint Gaussian density of all the
-    measurements on its linearisation, what ``tuning`` maximises over a_lf's σ."""
+    measurements on its linearisation, what ``phasefusion.likelihood`` maximises."""
     run, pre, inputs, folder = short_drive
     window = _window(inputs, start_s, stop_s)
-    result = forward_filter(run.model, window, keep_steps=True)
+    if not accelerometer:
+        window = FilterInputs(window.t0_s, None, None, None, window.gnss, window.gnss_interval_s)
+    result = forward_filter(run.model, window, differences, keep_steps=True)
     from kalman_baseline.filter import initial_state
 
     x0, P0 = initial_state(run.model, window, result.steps[0]["t"])

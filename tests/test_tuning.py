@@ -22,9 +22,10 @@ RTOL_AGAINST_REALISATION = 0.15  # tune's time constant vs the same fit on the t
 RTOL_NOISE = 0.02  # 60 000 samples: the variance's own scatter is 0.6 %
 RTOL_L2_RATIO = 0.05  # 60 s at 5 Hz of thermal noise (measured 2.54; 2.47-2.57 on three other drives)
 RTOL_PHASE_NOISE = 0.05  # 30 s of 20 Hz residuals; measured within 2.2 % on seeds 800-802
-# a_lf below R̂'s detection limit, σ by the likelihood: the median over five 60 s runs (measured 5 % off;
-# single runs 0.76-1.24 σ_true, a 60 s realisation of a 6 s process holds ten independent values)
+# a_lf below R̂'s detection limit, σ by the likelihood: the median over five 60 s runs (measured 1.5 % off;
+# single runs 0.75-1.25 σ_true, a 60 s realisation of a 6 s process holds ten independent values)
 RTOL_LF_BY_LIKELIHOOD = 0.20
+LIMIT_OVER_HIDDEN = 10.0  # the detection limit, taken as σ before, is far above the hidden σ (measured 20-55×)
 
 
 def test_structure_function_of_a_random_walk():
@@ -94,12 +95,10 @@ def test_likelihood_finds_an_a_lf_too_small_for_the_autocorrelation(tmp_path_fac
         run = load_run(result.run_toml)
         tuning = identify_run(run, preprocess(run, PreprocessOptions(troposphere="none")))
         assert not tuning.lf_detected
-        tried, neg2_log_likelihood = tuning.lf_likelihood
-        limit = tried.max()  # the search starts from the detection limit
-        assert limit > 2.0 * sigma_true
-        best = int(np.argmin(neg2_log_likelihood))
-        assert 0 < best < tried.size - 1  # a maximum inside the range searched, not at a bound
-        assert tuning.lf_sigma_mps2 == pytest.approx(tried[best], rel=0.1)
+        search = tuning.lf_likelihood
+        assert search.start > LIMIT_OVER_HIDDEN * sigma_true  # the detection limit, where the search starts
+        assert not search.at_bound  # a maximum inside the range searched
+        assert tuning.lf_sigma_mps2 == search.chosen
         sigmas.append(tuning.lf_sigma_mps2)
     assert np.median(sigmas) == pytest.approx(sigma_true, rel=RTOL_LF_BY_LIKELIHOOD)
 

@@ -1,0 +1,113 @@
+"""Noise parameters chosen by the filter's likelihood, where ``tuning``'s curve fits cannot tell them.
+
+The forward filter's prediction errors give the likelihood of all a run's measurements under a
+model (``kalman_baseline.filter.FilterResult.neg2_log_likelihood``, the prediction-error
+decomposition). ``tune`` maximises it over one parameter at a time, in the parameter's logarithm,
+the others held:
+
+- σ_lf where the autocorrelation of GNSS-only minus accelerometer acceleration cannot see a_lf
+  (``lf_sigma_by_likelihood``): its detection limit is then only a bound;
+- α_U, the vertical random walk's density, always (``alpha_up_by_likelihood``): the vertical has no
+  accelerometer, and the structure function misreads a smooth road or a standstill.
+
+Each search is a bounded Brent search of ``LIKELIHOOD_XATOL``; its evaluations are kept
+(``Profile``) for the plot beside the paper's Fig. 1 analogue.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import optimize
+
+from .model import StateModel
+
+# a_lf below R̂'s detection limit: σ by the likelihood, from the limit down to a hundredth of it
+LF_LIKELIHOOD_SPAN = 100.0
+# α_U by the likelihood, from the structure function's down a thousandth (a standstill's is near zero)
+# and up thirty times
+ALPHA_UP_SPAN = (1000.0, 30.0)
+LIKELIHOOD_XATOL = 0.05  # in the logarithm: 5 %
+
+
+@dataclass(frozen=True)
+class Profile:
+    """One likelihood search.
+
+    Attributes:
+        values: (k,) the values tried, sorted; neg2_log_likelihood: (k,) -2 log L at each (inf where
+            the filter's likelihood was not finite); start: what the search started from (tried);
+        chosen: the maximum; at_bound: the maximum lies within ``LIKELIHOOD_XATOL`` of the range's
+            end, so the run could not resolve the value (it may lie beyond).
+    """
+
+    values: np.ndarray
+    neg2_log_likelihood: np.ndarray
+    start: float
+    chosen: float
+    at_bound: bool
+
+
+def likelihood_search(model: StateModel, inputs, replace, start: float, down: float, up: float) -> Profile:
+    """The value in [start / down, start · up] that maximises the filter's likelihood of all the
+    run's measurements under ``replace(model, value)``.
+
+    Raises:
+        ValueError: the likelihood is not finite anywhere in the range.
+    """
+    from kalman_baseline.fast import forward_filter_fast
+
+    tried = {}
+
+    def neg2_log_likelihood(log_value):
+        value = float(np.exp(log_value))
+        result = forward_filter_fast(replace(model, value), inputs, covariance="marginal")
+        tried[value] = result.neg2_log_likelihood if np.isfinite(result.neg2_log_likelihood) else np.inf
+        return tried[value]
+
+    centre = np.log(start)
+    lower, upper = centre - np.log(down), centre + np.log(up)
+    at_start = neg2_log_likelihood(centre)  # the start itself: a bound is never tried by the bounded search
+    with np.errstate(invalid="ignore"):  # Brent's parabola through an inf (a failed filter) is NaN: it bisects
+        best = optimize.minimize_scalar(neg2_log_likelihood, bounds=(lower, upper), method="bounded",
+                                        options=dict(xatol=LIKELIHOOD_XATOL))
+    if not np.isfinite(min(tried.values())):
+        raise ValueError(f"the filter's likelihood is not finite for any value from {np.exp(lower):.3g} "
+                         f"to {np.exp(upper):.3g}")
+    chosen = best.x if best.fun <= at_start else centre
+    values = np.array(sorted(tried))
+    return Profile(values, np.array([tried[v] for v in values]), float(np.exp(centre)), float(np.exp(chosen)),
+                   bool(min(chosen - lower, upper - chosen) < LIKELIHOOD_XATOL))
+
+
+def alpha_up_by_likelihood(model: StateModel, inputs) -> Profile:
+    """α_U by the likelihood, searched from the structure function's (``model.accel_rw_psd_m2ps5[2]``)
+    down a ``ALPHA_UP_SPAN[0]``-th and up ``ALPHA_UP_SPAN[1]`` times, the other parameters held.
+
+    The vertical has no accelerometer: α_U alone sets how far the filter lets v_u and u move
+    between GNSS epochs, and so their σ. The structure function of the GNSS-only acceleration,
+    fitted over 0.5-8 s, reads a road's smooth height profile (waves of 80-120 m: Q̂ rises as τ²,
+    not τ) and a standstill's zero as a rougher random walk than they are at the 50 ms the filter
+    predicts over: on 20 s of `paper`, 20 seeds each tuned, v_u was covered 0.978 (filter) and
+    0.995 (batch) within 2σ and the batch's velocity NEES was 2.45 [2.72, 3.29]; with α_U from the
+    likelihood 0.953 and 0.974, NEES 2.81 (``eval.montecarlo``). The horizontal α, which matter
+    little where the accelerometers measure r̈, stay the structure function's (the paper's method).
+    """
+    alpha = tuple(model.accel_rw_psd_m2ps5)
+    return likelihood_search(model, inputs, lambda m, v: m.replace(accel_rw_psd_m2ps5=(alpha[0], alpha[1], v)),
+                             alpha[2], *ALPHA_UP_SPAN)
+
+
+def lf_sigma_by_likelihood(model: StateModel, inputs) -> Profile:
+    """σ_lf below the detection limit (``model.lf_sigma_mps2``) by the likelihood, B held.
+
+    Where R̂ cannot see a_lf its detection limit is only a bound, the largest a_lf the data could
+    hide, and taken as the estimate it made the filter's velocity σ too large on short runs (`crash`,
+    60 s: speed covered 0.98-0.99 within 2σ). The likelihood sees what R̂ averages away: over the run,
+    the GNSS positions against the twice-integrated accelerometer. It is flat along 2Bσ² (a_lf's
+    driving noise, which is what the filter feels within 1/B), so B stays at the detection limit's
+    and σ alone is searched, in ln σ from the limit down to a ``LF_LIKELIHOOD_SPAN``-th of it.
+    """
+    return likelihood_search(model, inputs, lambda m, v: m.replace(lf_sigma_mps2=v), model.lf_sigma_mps2,
+                             LF_LIKELIHOOD_SPAN, 1.0)
