@@ -22,6 +22,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+import scipy.linalg
 
 from phasefusion.measurements import double_difference, single_difference
 from phasefusion.model import N_STATES, POS, VEL, StateModel
@@ -88,13 +89,14 @@ def initial_state(model: StateModel, inputs: FilterInputs, t_start: float):
 def _update(x, P, H, y, R):
     """(x, P, NIS yᵀS⁻¹y, log det(2πS)) after the update with innovation y."""
     S = H @ P @ H.T + R
-    K = np.linalg.solve(S, H @ P).T  # K = P Hᵀ S⁻¹ (solve, don't invert)
+    factor = scipy.linalg.cho_factor(S)  # one factor of S for the gain, the NIS and log det (solve, don't invert)
+    solved = scipy.linalg.cho_solve(factor, np.column_stack([H @ P, y]))  # S⁻¹ [H P, y]
+    K = solved[:, :-1].T  # K = P Hᵀ S⁻¹
     x = x + K @ y
     A = np.eye(N_STATES) - K @ H
     P = A @ P @ A.T + K @ R @ K.T  # eq. (17) in Joseph form
-    L = np.linalg.cholesky(S)  # S is a covariance: its factor gives log det (and fails loudly if it is not)
-    logdet = float(2.0 * np.sum(np.log(np.diag(L))) + S.shape[0] * np.log(2.0 * np.pi))
-    return x, 0.5 * (P + P.T), float(y @ np.linalg.solve(S, y)), logdet
+    logdet = float(2.0 * np.sum(np.log(np.diag(factor[0]))) + S.shape[0] * np.log(2.0 * np.pi))
+    return x, 0.5 * (P + P.T), float(y @ solved[:, -1]), logdet
 
 
 def gnss_linearization(model: StateModel, x: np.ndarray, epoch, differences: str = "single"):
