@@ -66,13 +66,13 @@ def test_tuned_crash_drives_cover_speed_and_position_within_90_to_98_percent(tmp
     import json
 
     from eval.montecarlo import run_seed
+    from eval.montecarlo_summary import checks
 
     out = tmp_path_factory.mktemp("crash-tuned")
     results = [json.loads(run_seed("crash", seed, 60.0, out, ("filter", "batch"), tune=True).read_text())
                for seed in CRASH_SEEDS]
+    verdicts = checks(results)  # the Monte Carlo's own pooling, samples-weighted
     for estimator in ("filter", "batch"):
-        scored = [r["estimators"][estimator] for r in results]
-        samples = sum(s["samples"] for s in scored)
         for column in ("e_m", "n_m", "speed_kmh"):
-            pooled = sum(s["columns"][column]["coverage_k2"] * s["samples"] for s in scored) / samples
+            pooled = verdicts[estimator]["coverage_k2"]["columns"][column]["pooled"]
             assert ISSUE_BAND[0] <= pooled <= ISSUE_BAND[1], (estimator, column, pooled)
