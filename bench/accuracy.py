@@ -4,7 +4,7 @@ Run by hand: ``python bench/accuracy.py [--scenarios paper city ...] [--seeds 1 
 [--tune] [--no-smoother]``. Prints per scenario, seed and estimator: horizontal position RMS, speed
 RMS, k=2 coverage of e, n, speed, and the speed's expanded uncertainty U95 (k=2, median over the
 run) next to the paper's ±0.2 km/h; and whether the smoother's U95 is below the filter's. Each
-coverage comes with the band an honest estimator's would fall in on that run (``eval.metrics.
+coverage comes with the band an honest estimator's would fall in on that run (``phasefusion.eval.metrics.
 coverage_band``: a smoother's position error stays put for seconds, so a 300 s run holds a few dozen
 independent samples of it); at the end, per scenario and estimator, the coverage pooled over the
 seeds (samples weighted alike) with the band of its n_eff, N² / Σ nᵢ²/n_effᵢ.
@@ -21,17 +21,17 @@ sys.path = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).re
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
-from eval.metrics import against_truth, coverage_band  # noqa: E402
-from kalman_baseline.solve import filter_run  # noqa: E402
+from phasefusion.eval.metrics import against_truth, coverage_band  # noqa: E402
+from phasefusion.kalman_baseline.solve import filter_run  # noqa: E402
 from phasefusion.gnss.preprocess import preprocess  # noqa: E402
 from phasefusion.run import load_run  # noqa: E402
 from phasefusion.sim.simulate import SimulationOptions, simulate  # noqa: E402
 from phasefusion.tuning import identify_run  # noqa: E402
-from smoother.solve import smooth_run  # noqa: E402
+from phasefusion.smoother.solve import smooth_run  # noqa: E402
 
 
 def evaluate(solution: pd.DataFrame, truth: pd.DataFrame, settle_s: float = 0.0) -> dict:
-    """The figures printed, from ``eval.metrics.against_truth``, without the first ``settle_s`` seconds."""
+    """The figures printed, from ``phasefusion.eval.metrics.against_truth``, without the first ``settle_s`` seconds."""
     metrics = against_truth(solution[solution.gps_time_s >= solution.gps_time_s.iloc[0] + settle_s], truth)
     c = metrics["columns"]
     return {

@@ -25,11 +25,11 @@ from pathlib import Path
 
 import numpy as np
 
-from kalman_baseline.fast import forward_filter_fast
-from kalman_baseline.fast_rts import rts_smooth_fast
-from kalman_baseline.filter import forward_filter, gnss_linearization, initial_state
-from kalman_baseline.inputs import FilterInputs, filter_inputs
-from kalman_baseline.rts import rts_smooth
+from phasefusion.kalman_baseline.fast import forward_filter_fast
+from phasefusion.kalman_baseline.fast_rts import rts_smooth_fast
+from phasefusion.kalman_baseline.filter import forward_filter, gnss_linearization, initial_state
+from phasefusion.kalman_baseline.inputs import FilterInputs, filter_inputs
+from phasefusion.kalman_baseline.rts import rts_smooth
 from phasefusion.gnss.preprocess import preprocess
 from phasefusion.run import load_run
 from phasefusion.sim.simulate import simulate

@@ -1,7 +1,7 @@
 """Benchmark: Monte Carlo throughput on Dask, runs per minute of the short ``paper`` drive with 1 and 2 workers.
 
 Run by hand: ``python bench/montecarlo.py [--runs 8] [--duration 20] [--estimators filter,batch]``.
-Each worker count runs the same seeds afresh (``eval.montecarlo.montecarlo`` on its own LocalCluster);
+Each worker count runs the same seeds afresh (``phasefusion.eval.montecarlo.montecarlo`` on its own LocalCluster);
 printed per count: runs per minute end to end (cluster start and the summary included) and as the
 task times alone would allow, the mean time of one run inside its task by stage, and the speed-up of
 2 workers over 1. Two workers on two cores reach 2× only if nothing else is running.
@@ -16,7 +16,7 @@ from pathlib import Path
 # bench/smoother.py is named like the smoother package, and Dask's workers inherit this import path
 sys.path = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
 
-from eval.montecarlo import montecarlo  # noqa: E402
+from phasefusion.eval.montecarlo import montecarlo  # noqa: E402
 
 
 def measure(workers: int, runs: int, duration_s: float, estimators: list[str]) -> dict:

@@ -26,8 +26,8 @@ sys.path = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).re
 
 import numpy as np  # noqa: E402
 
-from eval.metrics import truth_at  # noqa: E402
-from kalman_baseline.solve import filter_run  # noqa: E402
+from phasefusion.eval.metrics import truth_at  # noqa: E402
+from phasefusion.kalman_baseline.solve import filter_run  # noqa: E402
 from phasefusion.gnss.preprocess import preprocess  # noqa: E402
 from phasefusion.run import load_run  # noqa: E402
 from phasefusion.sim import scenarios  # noqa: E402

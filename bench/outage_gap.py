@@ -20,9 +20,9 @@ import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 from scipy import integrate  # noqa: E402
 
-from eval.metrics import truth_at  # noqa: E402
-from kalman_baseline.fast_rts import rts_smooth_fast  # noqa: E402
-from kalman_baseline.inputs import filter_inputs  # noqa: E402
+from phasefusion.eval.metrics import truth_at  # noqa: E402
+from phasefusion.kalman_baseline.fast_rts import rts_smooth_fast  # noqa: E402
+from phasefusion.kalman_baseline.inputs import filter_inputs  # noqa: E402
 from phasefusion.accel_restore import STANDARD_GRAVITY_MPS2, road_grade  # noqa: E402
 from phasefusion.gnss.preprocess import preprocess  # noqa: E402
 from phasefusion.run import load_run  # noqa: E402

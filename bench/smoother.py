@@ -43,7 +43,7 @@ def _prepared(folder: Path, seed: int, duration_s: float) -> Path:
 
 def _timed(prepared: Path, warm_up: Path, solver: str, queue) -> None:
     """In a fresh process: smooth the warm-up drive, then the prepared one, timed; report to queue."""
-    from smoother.solve import smooth_run
+    from phasefusion.smoother.solve import smooth_run
 
     for path, timed in ((warm_up, False), (prepared, True)):
         run_toml, pre = pickle.loads(path.read_bytes())

@@ -57,10 +57,10 @@ def _model(run: Run, model) -> StateModel:
 
 def _estimate(name: str, run: Run, model: StateModel, pre: Preprocessed) -> pd.DataFrame:
     if name == "filter":
-        from kalman_baseline.solve import filter_run
+        from phasefusion.kalman_baseline.solve import filter_run
 
         return filter_run(run, model, pre=pre).solution
-    from smoother.solve import smooth_run
+    from phasefusion.smoother.solve import smooth_run
 
     return smooth_run(run, model, solver=name, pre=pre).solution
 
@@ -205,7 +205,7 @@ def compare_run(run_toml, out_dir, solutions: dict | None = None, model=None, es
     Returns:
         What metrics.json holds: {"run": facts, "truth": bool, "estimators": {name: {"columns":
         {col: {"rms", "max", "bias", "coverage_k2", "median_sd", "sd_p95"}}, "nees", "u95_speed_kmh",
-        "samples", "regimes" (standing and moving, ``eval.metrics.against_truth``)}}, "comparison": ``without_truth`` output, "outputs": file names in out_dir}.
+        "samples", "regimes" (standing and moving, ``phasefusion.eval.metrics.against_truth``)}}, "comparison": ``without_truth`` output, "outputs": file names in out_dir}.
 
     Raises:
         PhasefusionError: bad input, naming the file.

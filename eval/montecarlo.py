@@ -3,7 +3,7 @@
 One Dask task per seed (``run_seed``) writes ``<out>/runs/seed-<N>.json`` atomically as it finishes;
 ``montecarlo`` submits the seeds to a ``LocalCluster`` (processes, one thread each) or to an existing
 scheduler, and at the end writes ``summary.json``, ``summary.csv`` and the plots of
-``eval.montecarlo_plots``. With ``resume`` the seeds whose result file exists and parses are skipped.
+``phasefusion.eval.montecarlo_plots``. With ``resume`` the seeds whose result file exists and parses are skipped.
 
 Worker loss. A task lost with a dead worker is re-run by the scheduler, up to ``allowed-failures``
 times (set to ``ALLOWED_FAILURES`` for a LocalCluster). A seed finished before the loss is not re-run:
@@ -112,10 +112,10 @@ def _scratch_root() -> str | None:
 
 def _solve(name: str, run, pre, model):
     if name == "filter":
-        from kalman_baseline.solve import filter_run
+        from phasefusion.kalman_baseline.solve import filter_run
 
         return filter_run(run, model, pre=pre).solution
-    from smoother.solve import smooth_run
+    from phasefusion.smoother.solve import smooth_run
 
     return smooth_run(run, model, pre=pre, solver=name).solution
 
@@ -153,7 +153,7 @@ def run_seed(scenario: str, seed: int, duration_s: float | None, out_dir: str | 
         {name: eval.metrics.against_truth(...)}, "timings_s": {stage: s}, "facts": {...},
         "worker": {"host", "pid"}}, and with ``tune`` "tuned": the identified parameters.
     """
-    from eval.metrics import against_truth
+    from phasefusion.eval.metrics import against_truth
     from phasefusion.gnss.preprocess import preprocess, run_options
     from phasefusion.run import load_run, model_from_table
     from phasefusion.sim.simulate import SimulationOptions, simulate

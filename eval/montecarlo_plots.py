@@ -1,7 +1,7 @@
 """Figures of a Monte Carlo: coverage and RMS across the runs per estimator, and the NEES histogram.
 
-Inputs are the per-seed result dicts of ``eval.montecarlo.run_seed`` and the verdicts of
-``eval.montecarlo.checks``; each figure is written atomically as a PNG in the Monte Carlo folder.
+Inputs are the per-seed result dicts of ``phasefusion.eval.montecarlo.run_seed`` and the verdicts of
+``phasefusion.eval.montecarlo.checks``; each figure is written atomically as a PNG in the Monte Carlo folder.
 """
 
 from __future__ import annotations
@@ -95,7 +95,7 @@ def write_plots(per_run: list[dict], verdicts: dict, folder: str | Path) -> list
 
     Args:
         per_run: the seeds' result dicts ({"estimators": {name: against_truth(...)}, ...}).
-        verdicts: ``eval.montecarlo_summary.checks(per_run)`` (pooled coverage, NEES band per estimator).
+        verdicts: ``phasefusion.eval.montecarlo_summary.checks(per_run)`` (pooled coverage, NEES band per estimator).
         folder: where to write.
     """
     import matplotlib

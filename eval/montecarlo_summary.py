@@ -1,5 +1,5 @@
 """The Monte Carlo's verdicts and summary files: pooled k=2 coverage and the N-run NEES band per
-estimator, ``summary.json``, ``summary.csv`` and the plots (``eval.montecarlo_plots``)."""
+estimator, ``summary.json``, ``summary.csv`` and the plots (``phasefusion.eval.montecarlo_plots``)."""
 
 from __future__ import annotations
 
@@ -18,13 +18,13 @@ CHECKED_COLUMNS = ("e_m", "n_m", "u_m", "ve_mps", "vn_mps", "vu_mps", "speed_kmh
 
 def checks(per_run: list[dict]) -> dict:
     """Per estimator: is the pooled k=2 coverage of each checked column in ``COVERAGE_BAND``, and the
-    mean NEES of each block across the runs inside its χ² band (``eval.metrics.summarise``)?
+    mean NEES of each block across the runs inside its χ² band (``phasefusion.eval.metrics.summarise``)?
 
     Beside the verdicts, ``coverage_k2["regimes"]`` pools the same columns over the samples standing
-    and moving (``eval.metrics.REGIMES``): where a pooled coverage misses, which of the two it comes
+    and moving (``phasefusion.eval.metrics.REGIMES``): where a pooled coverage misses, which of the two it comes
     from. They are figures, not checks: a 20 s run stands for seconds, far from a band's worth of samples.
     """
-    from eval.metrics import summarise
+    from phasefusion.eval.metrics import summarise
 
     summary = summarise(per_run)["estimators"]
     verdicts = {}
@@ -49,7 +49,7 @@ def checks(per_run: list[dict]) -> dict:
 def _pooled_regimes(scored: list[dict]) -> dict:
     """{regime: {"samples", "columns": {column: pooled coverage}}} over the runs' samples of each regime
     (runs scored before regimes were recorded have none and are left out)."""
-    from eval.metrics import REGIMES
+    from phasefusion.eval.metrics import REGIMES
 
     pooled = {}
     for regime in REGIMES:
@@ -91,7 +91,7 @@ def write_summary(out: Path, identity: dict, runs: int, done: dict, failed: dict
     """summary.json, summary.csv and the plots from the finished seeds' results; returns the summary."""
     import pandas as pd
 
-    from eval.metrics import summarise
+    from phasefusion.eval.metrics import summarise
 
     from .montecarlo_plots import write_plots
 

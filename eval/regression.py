@@ -49,7 +49,7 @@ def load_drives(path=DRIVES_FILE) -> list[Drive]:
 
 
 def figures(result: dict) -> dict:
-    """Figure name → value from a Monte Carlo seed result (``eval.montecarlo.run_seed``'s file).
+    """Figure name → value from a Monte Carlo seed result (``phasefusion.eval.montecarlo.run_seed``'s file).
 
     Names: ``<estimator>.rms.<column>``, ``<estimator>.coverage_k2.<column>``,
     ``<estimator>.horizontal_rms_m``, ``fix_ratio``, ``slips_found``, ``slips_injected``.

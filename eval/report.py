@@ -15,7 +15,7 @@ import html
 import os
 from pathlib import Path
 
-from eval.metrics import REGIMES, STANDING_SPEED_KMH
+from phasefusion.eval.metrics import REGIMES, STANDING_SPEED_KMH
 from phasefusion.atomic import atomic_path
 from phasefusion.errors import PhasefusionError
 from phasefusion.tables import QUANTITY_COLUMNS
@@ -84,7 +84,7 @@ def _u95_section(estimators: dict) -> str:
 
 def _coverage_class(value: float, band=None) -> str:
     """"low", "ok" or "high" against the band an honest estimator's coverage falls in on this run
-    (``eval.metrics.coverage_band``), or COVERAGE_MARK where the figures carry none."""
+    (``phasefusion.eval.metrics.coverage_band``), or COVERAGE_MARK where the figures carry none."""
     low, high = COVERAGE_MARK if band is None else band
     return "low" if value < low else "high" if value > high else "ok"
 
@@ -134,7 +134,7 @@ def _truth_sections(estimators: dict) -> str:
 
 
 def _regime_section(estimators: dict) -> str:
-    """The coverage standing and moving (``eval.metrics.REGIMES``) of the estimators that record them
+    """The coverage standing and moving (``phasefusion.eval.metrics.REGIMES``) of the estimators that record them
     ("—" where an estimator's solution has no sample of a regime), or nothing when none does or no
     estimator's run both stands and moves."""
     split = {n: f["regimes"] for n, f in estimators.items() if "regimes" in f}
@@ -208,7 +208,7 @@ def write_report(folder: str | os.PathLike, metrics: dict, figures, facts: dict)
         folder: output folder (created if needed).
         metrics: {"estimators": {name: {"columns": {col: {"median_sd", and against the truth "rms",
             "max", "bias", "coverage_k2"}}, "u95_speed_kmh", and against the truth "nees"}},
-            "truth": bool, "comparison": ``eval.metrics.without_truth`` output (optional)}.
+            "truth": bool, "comparison": ``phasefusion.eval.metrics.without_truth`` output (optional)}.
         figures: (path, caption) pairs of PNG files, in the order shown.
         facts: run facts, name → value, shown as a table.
     """

@@ -28,7 +28,7 @@ speed, ``GRADE_COUPLING_SPEEDS_MPS``). Speed coverage on `paper` seeds 2 and 3 (
 Across a GNSS outage the grade is a bridge, not a measurement. ``grade_bridges`` measures how wrong
 such a bridge is on the run's own known road (``bridge_errors``) and turns that into a Gauss-Markov
 error a_lf takes over the outage (``Bridge.lf_sigma_mps2``, ``lf_rate_per_s``; the estimators read
-it through ``kalman_baseline.inputs.interval_lf_parameters``).
+it through ``phasefusion.kalman_baseline.inputs.interval_lf_parameters``).
 """
 
 from __future__ import annotations

@@ -131,7 +131,7 @@ def _cmd_filter(args) -> int:
     """The paper's forward filter (optionally with its RTS pass) → a solution file."""
     from pathlib import Path
 
-    from kalman_baseline.solve import filter_run, summary_lines
+    from phasefusion.kalman_baseline.solve import filter_run, summary_lines
 
     from .run import load_run
     from .tables import write_table
@@ -150,8 +150,8 @@ def _cmd_smooth(args) -> int:
     """The GTSAM smoother (interval graph, batch or iSAM2) → a solution file."""
     from pathlib import Path
 
-    from kalman_baseline.solve import restoration_line
-    from smoother.solve import smooth_run
+    from phasefusion.kalman_baseline.solve import restoration_line
+    from phasefusion.smoother.solve import smooth_run
 
     from .run import load_run
     from .tables import write_table
@@ -234,7 +234,7 @@ def _cmd_tune(args) -> int:
 
 def _cmd_compare(args) -> int:
     """Filter, batch smoother and iSAM2 on one run (or given solution files) → metrics, figures, report."""
-    from eval.compare import ESTIMATORS, compare_run, headline_lines, parse_solutions
+    from phasefusion.eval.compare import ESTIMATORS, compare_run, headline_lines, parse_solutions
 
     solutions = parse_solutions(args.solutions)
     estimators = tuple(solutions) if solutions else ESTIMATORS
@@ -251,8 +251,8 @@ def _cmd_compare(args) -> int:
 
 def _cmd_demo(args) -> int:
     """Simulate the bundled drive, tune, and compare filter, batch and iSAM2 on it; print where the report is."""
-    from eval.compare import headline_lines
-    from eval.demo import DEMO_DURATION_S, DEMO_SCENARIO, DEMO_SEED, run_demo
+    from phasefusion.eval.compare import headline_lines
+    from phasefusion.eval.demo import DEMO_DURATION_S, DEMO_SCENARIO, DEMO_SEED, run_demo
 
     print(f"demo      simulating {DEMO_DURATION_S:g} s of the {DEMO_SCENARIO!r} drive (seed {DEMO_SEED}), tuning, "
           f"then filter, batch smoother and iSAM2")
@@ -352,7 +352,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--quiet", action="store_true", help="no progress bars")
     demo.set_defaults(handler=_cmd_demo)
 
-    from eval.montecarlo import add_montecarlo_parser  # its own verb, arguments and handler
+    from phasefusion.eval.montecarlo import add_montecarlo_parser  # its own verb, arguments and handler
 
     add_montecarlo_parser(verbs)
     return parser

@@ -1,7 +1,7 @@
 """Noise parameters chosen by the filter's likelihood, where ``tuning``'s curve fits cannot tell them.
 
 The forward filter's prediction errors give the likelihood of all a run's measurements under a
-model (``kalman_baseline.filter.FilterResult.neg2_log_likelihood``, the prediction-error
+model (``phasefusion.kalman_baseline.filter.FilterResult.neg2_log_likelihood``, the prediction-error
 decomposition). ``tune`` maximises it over one parameter at a time, in the parameter's logarithm,
 the others held:
 
@@ -63,7 +63,7 @@ def likelihood_search(model: StateModel, inputs, replace, start: float, down: fl
     Raises:
         ValueError: the likelihood is not finite anywhere in the range.
     """
-    from kalman_baseline.fast import forward_filter_fast
+    from phasefusion.kalman_baseline.fast import forward_filter_fast
 
     tried = {}
 
@@ -98,7 +98,7 @@ def alpha_up_by_likelihood(model: StateModel, inputs) -> Profile:
     not τ) as a rougher random walk than it is at the 50 ms the filter predicts over: on 20 s of
     `paper`, 20 seeds each tuned, v_u was covered 0.978 (filter) and 0.995 (batch) within 2σ and the
     batch's velocity NEES was 2.45 [2.72, 3.29]; with α_U from the likelihood 0.953 and 0.974, NEES
-    2.81 (``eval.montecarlo``). The standstill's α_U is held (its ratio to the driving's is renewed):
+    2.81 (``phasefusion.eval.montecarlo``). The standstill's α_U is held (its ratio to the driving's is renewed):
     the search is of the driving's. The horizontal α, which matter little where the accelerometers
     measure r̈, stay the structure function's (the paper's method).
     """
@@ -124,7 +124,7 @@ def standstill_ratio_by_likelihood(model: StateModel, inputs, axes=(0, 1, 2)) ->
     While the vehicle stands its acceleration is nil, and the random walk of the driving lets v and r
     wander between GNSS epochs as if it drove; fitted to a run that stands 59 % of the time (20 s of
     `paper`) one α_U left the filter's v_u covered 0.897 within 2σ while moving, 0.992 standing. Only
-    the intervals of GNSS epochs a standstill spans take the ratio (``kalman_baseline.inputs.interval_alpha``).
+    the intervals of GNSS epochs a standstill spans take the ratio (``phasefusion.kalman_baseline.inputs.interval_alpha``).
     On `paper` all three axes together come out near 2e-4 (sharply: a tenth of it costs 70 in
     -2 log L), the horizontal's a_lf still wandering; the vertical alone then goes to the bound, the
     likelihood flat below about 1e-5 of the driving's: a true standstill.

@@ -3,7 +3,7 @@
 A standstill is found in the GNSS epochs' own baselines, before any model: the preprocessing's
 epoch-wise fixed positions. The estimators give the acceleration random walk its standstill α
 over the intervals of epochs a standstill spans (``StateModel.standstill_rw_ratio``,
-``kalman_baseline.inputs.interval_alpha``), and the process-noise identification reads the
+``phasefusion.kalman_baseline.inputs.interval_alpha``), and the process-noise identification reads the
 driving dynamics from the rest (``phasefusion.tuning``): a structure function averaged over a
 run that stands half the time is half the driving's, and an α fitted to it makes a filter
 overconfident while the vehicle moves.

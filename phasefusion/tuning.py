@@ -308,7 +308,7 @@ def identify_run(run, pre: Preprocessed) -> Tuning:
     """``identify`` on a run with an accelerometer, its samples and θ as the filter takes them
     (``filter_inputs``), then what the filter's likelihood chooses (``phasefusion.likelihood``):
     α_U, and σ_lf where the autocorrelation cannot see a_lf."""
-    from kalman_baseline.inputs import filter_inputs  # θ: course over ground + mounting yaw, or theta_deg
+    from phasefusion.kalman_baseline.inputs import filter_inputs  # θ: course over ground + mounting yaw, or theta_deg
 
     inputs = filter_inputs(run, pre)
     grade_offset = None
@@ -357,7 +357,7 @@ def identify(pre: Preprocessed, accel_t_rel_s, ax_mps2, ay_mps2, theta_rad, grad
         accel_t_rel_s, ax_mps2, ay_mps2: the accelerometer samples (times relative to pre.t0_s).
         theta_rad: θ of eq. (1) at each sample.
         grade_coupling_per_s, grade_offset_enu_mps2: (n, 2) each, where the estimators take the
-            road's grade from v_u (``kalman_baseline.inputs``): the accelerometer is then compared
+            road's grade from v_u (``phasefusion.kalman_baseline.inputs``): the accelerometer is then compared
             as they model it, z - c v_u with v_u the GNSS-only one, so that a_lf is not also made
             to carry the heights' grade error that v_u now carries.
     """

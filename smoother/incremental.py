@@ -33,7 +33,7 @@ import gtsam
 import numpy as np
 from tqdm.auto import tqdm
 
-from kalman_baseline.inputs import FilterInputs
+from phasefusion.kalman_baseline.inputs import FilterInputs
 from phasefusion.model import N_STATES, POS, StateModel
 
 from .graph import X, build_event_graph, gauss_newton, states

@@ -23,8 +23,8 @@ from dataclasses import dataclass, field
 import gtsam
 import numpy as np
 
-from kalman_baseline.filter import initial_state
-from kalman_baseline.inputs import FilterInputs, interval_models, interval_of
+from phasefusion.kalman_baseline.filter import initial_state
+from phasefusion.kalman_baseline.inputs import FilterInputs, interval_models, interval_of
 from phasefusion.model import N_STATES, StateModel
 
 from .factors import PhaseMeasurement, double_difference_factor, single_difference_factor

@@ -7,8 +7,8 @@ first[j] … first[j] + count[j] - 1 and is crossed in count[j] + 1 steps. The s
 few distinct values (1 ms on the sample clock's grid, and each interval's two end gaps), so Φ(Δt),
 Q(Δt) are formed once per distinct Δt by ``StateModel.discretize`` — once per distinct Δt and
 interval where a_lf's σ is the interval's own (an outage whose road grade is bridged:
-``kalman_baseline.inputs.interval_lf_parameters``), and once per distinct Δt for the intervals
-over which the vehicle stands (their α: ``kalman_baseline.inputs.interval_alpha``).
+``phasefusion.kalman_baseline.inputs.interval_lf_parameters``), and once per distinct Δt for the intervals
+over which the vehicle stands (their α: ``phasefusion.kalman_baseline.inputs.interval_alpha``).
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from kalman_baseline.inputs import FilterInputs, interval_models, interval_of, standstill_model
+from phasefusion.kalman_baseline.inputs import FilterInputs, interval_models, interval_of, standstill_model
 from phasefusion.measurements import ACCEL_H, VU
 from phasefusion.model import N_STATES, StateModel
 

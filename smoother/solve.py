@@ -15,8 +15,8 @@ import numpy as np
 import pandas as pd
 from tqdm.auto import tqdm
 
-from kalman_baseline.fast import forward_filter_fast
-from kalman_baseline.inputs import filter_inputs
+from phasefusion.kalman_baseline.fast import forward_filter_fast
+from phasefusion.kalman_baseline.inputs import filter_inputs
 from phasefusion.accel_restore import Restoration
 from phasefusion.gnss.preprocess import Preprocessed, preprocess
 from phasefusion.model import StateModel

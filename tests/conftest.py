@@ -10,7 +10,7 @@ REAL_RUN = SHARED / "data" / "rtklib-0759-3040-static-2005"
 def _environment_restored():
     """Every test leaves os.environ as it found it: a LocalCluster started by a test itself writes its
     workers' one-thread BLAS and malloc settings into this process (eval.montecarlo.environment_kept)."""
-    from eval.montecarlo import environment_kept
+    from phasefusion.eval.montecarlo import environment_kept
 
     with environment_kept():
         yield

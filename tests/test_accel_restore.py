@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from eval.metrics import truth_at
-from kalman_baseline.inputs import filter_inputs
+from phasefusion.eval.metrics import truth_at
+from phasefusion.kalman_baseline.inputs import filter_inputs
 from phasefusion.accel_restore import (GRADE_COUPLING_SPEEDS_MPS, GRADE_SPACING_M, STANDARD_GRAVITY_MPS2,
                                       bridge_errors, fit_offsets, grade_coupling,
                                        pinned_velocity_error,
@@ -253,7 +253,7 @@ def test_a_short_drive_takes_half_its_distance_as_the_grade_window(tmp_path_fact
 
 
 def test_the_filter_summary_reports_the_restoration(city):
-    from kalman_baseline.solve import filter_run, summary_lines
+    from phasefusion.kalman_baseline.solve import filter_run, summary_lines
 
     run, pre, meta, _ = city
     fr = filter_run(run, pre=pre)

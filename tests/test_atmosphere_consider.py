@@ -6,10 +6,10 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from kalman_baseline.solve import filter_run
+from phasefusion.kalman_baseline.solve import filter_run
 from phasefusion.gnss.preprocess import atmosphere_consider, epoch_baselines
 from phasefusion.gnss.tropo_estimate import TroposphereFit
-from smoother.solve import smooth_run
+from phasefusion.smoother.solve import smooth_run
 
 from .test_kalman_filter import short_drive  # noqa: F401  (fixture)
 

@@ -15,7 +15,7 @@ import pytest
 import tomli_w
 from matplotlib import image
 
-from eval.metrics import STANDING_SPEED_KMH
+from phasefusion.eval.metrics import STANDING_SPEED_KMH
 from phasefusion import cli
 
 if sys.version_info >= (3, 11):

@@ -5,7 +5,7 @@ import pandas as pd
 import pytest
 from scipy import signal, stats
 
-from eval.metrics import (REGIMES, STANDING_SPEED_KMH, against_truth, integrated_autocorrelation_time, nees_band,
+from phasefusion.eval.metrics import (REGIMES, STANDING_SPEED_KMH, against_truth, integrated_autocorrelation_time, nees_band,
                           summarise, truth_at, without_truth)
 from phasefusion.errors import PhasefusionError
 from phasefusion.tables import QUANTITY_COLUMNS, SD_COLUMNS

@@ -17,10 +17,10 @@ import pytest
 from distributed import Client, LocalCluster
 from matplotlib import image
 
-from eval import montecarlo as mc
-from eval import montecarlo_summary as mc_summary
-from eval.metrics import against_truth
-from kalman_baseline.solve import filter_run
+from phasefusion.eval import montecarlo as mc
+from phasefusion.eval import montecarlo_summary as mc_summary
+from phasefusion.eval.metrics import against_truth
+from phasefusion.kalman_baseline.solve import filter_run
 from phasefusion.errors import PhasefusionError
 from phasefusion.gnss.preprocess import preprocess
 from phasefusion.run import load_run, read_model_file, write_model_file

@@ -20,8 +20,8 @@ import numpy as np
 import pytest
 from matplotlib import image
 
-from eval.compare import compare_run
-from eval.report import UNITS
+from phasefusion.eval.compare import compare_run
+from phasefusion.eval.report import UNITS
 
 from .simruns import simulated
 

@@ -5,7 +5,7 @@ import pandas as pd
 import pytest
 from scipy import stats
 
-from kalman_baseline.solve import filter_run
+from phasefusion.kalman_baseline.solve import filter_run
 from phasefusion.constants import FREQ_L1_HZ, GAMMA_L1_L2
 from phasefusion.frames import LocalFrame
 from phasefusion.gnss.iono_estimate import (MIN_ROWS, SIGNIFICANCE, apply_ionosphere, code_prior, fit_ionosphere,

@@ -8,9 +8,9 @@ import pandas as pd
 import pytest
 from scipy import stats
 
-from kalman_baseline.fast import forward_filter_fast
-from kalman_baseline.inputs import filter_inputs
-from kalman_baseline.solve import filter_run
+from phasefusion.kalman_baseline.fast import forward_filter_fast
+from phasefusion.kalman_baseline.inputs import filter_inputs
+from phasefusion.kalman_baseline.solve import filter_run
 from phasefusion.gnss.preprocess import PreprocessOptions, preprocess
 from phasefusion.run import load_run
 from phasefusion.sim.simulate import SimulationOptions, simulate
@@ -71,8 +71,8 @@ def test_tuned_crash_drives_cover_speed_and_position_within_90_to_98_percent(tmp
     was covered 0.988 (filter) and 0.981 (batch); measured now 0.942 and 0.952."""
     import json
 
-    from eval.montecarlo import run_seed
-    from eval.montecarlo_summary import checks
+    from phasefusion.eval.montecarlo import run_seed
+    from phasefusion.eval.montecarlo_summary import checks
 
     out = tmp_path_factory.mktemp("crash-tuned")
     results = [json.loads(run_seed("crash", seed, 60.0, out, ("filter", "batch"), tune=True).read_text())

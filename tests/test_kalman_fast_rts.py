@@ -6,11 +6,11 @@ import dataclasses
 import numpy as np
 import pytest
 
-from kalman_baseline.fast import _propagate, filter_parameters, forward_filter_checkpointed
-from kalman_baseline.fast_rts import marginal_covariance, rts_backward, rts_smooth_fast
-from kalman_baseline.filter import FilterResult, forward_filter
-from kalman_baseline.inputs import FilterInputs, filter_inputs, interval_lf_parameters, interval_of
-from kalman_baseline.rts import rts_smooth
+from phasefusion.kalman_baseline.fast import _propagate, filter_parameters, forward_filter_checkpointed
+from phasefusion.kalman_baseline.fast_rts import marginal_covariance, rts_backward, rts_smooth_fast
+from phasefusion.kalman_baseline.filter import FilterResult, forward_filter
+from phasefusion.kalman_baseline.inputs import FilterInputs, filter_inputs, interval_lf_parameters, interval_of
+from phasefusion.kalman_baseline.rts import rts_smooth
 from phasefusion.gnss.preprocess import preprocess
 from phasefusion.run import load_run
 

@@ -5,11 +5,11 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from kalman_baseline.fast import forward_filter_fast
-from kalman_baseline.filter import forward_filter
-from kalman_baseline.inputs import FilterInputs, course_theta_rad, filter_inputs
-from kalman_baseline.rts import rts_smooth
-from kalman_baseline.solve import filter_run
+from phasefusion.kalman_baseline.fast import forward_filter_fast
+from phasefusion.kalman_baseline.filter import forward_filter
+from phasefusion.kalman_baseline.inputs import FilterInputs, course_theta_rad, filter_inputs
+from phasefusion.kalman_baseline.rts import rts_smooth
+from phasefusion.kalman_baseline.solve import filter_run
 from phasefusion import cli
 from phasefusion.gnss.preprocess import preprocess
 from phasefusion.model import N_STATES
@@ -135,7 +135,7 @@ def test_rts_equals_the_dense_solve(short_drive, start_s, stop_s, factor):
     assert len(window.gnss) >= 2
     result = forward_filter(run.model, window, keep_steps=True)
     xs, Ps = rts_smooth(result, every_step=True)
-    from kalman_baseline.filter import initial_state
+    from phasefusion.kalman_baseline.filter import initial_state
 
     x0, P0 = initial_state(run.model, window, result.steps[0]["t"])
     A, b = _dense_system(result, x0, P0)
@@ -160,7 +160,7 @@ def test_log_likelihood_is_the_measurements_joint_density(short_drive, start_s, 
     if not accelerometer:
         window = FilterInputs(window.t0_s, None, None, None, window.gnss, window.gnss_interval_s)
     result = forward_filter(run.model, window, differences, keep_steps=True)
-    from kalman_baseline.filter import initial_state
+    from phasefusion.kalman_baseline.filter import initial_state
 
     x0, P0 = initial_state(run.model, window, result.steps[0]["t"])
     assert abs(result.neg2_log_likelihood - _joint_density(result, x0, P0)) < ATOL_LIKELIHOOD
@@ -297,8 +297,8 @@ def test_the_smoother_is_honest_through_an_outage_whose_grade_is_bridged(tmp_pat
     (bench/outage_gap.py, seed 43); its error there falls from 17 to 7 cm."""
     import dataclasses
 
-    from eval.metrics import truth_at
-    from kalman_baseline.fast_rts import rts_smooth_fast
+    from phasefusion.eval.metrics import truth_at
+    from phasefusion.kalman_baseline.fast_rts import rts_smooth_fast
     from phasefusion.tuning import identify_run
 
     result, meta, folder = simulated(tmp_path_factory, "outage", 43, duration_s=60.0)

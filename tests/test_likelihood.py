@@ -5,7 +5,7 @@ import types
 import numpy as np
 import pytest
 
-import kalman_baseline.fast
+import phasefusion.kalman_baseline.fast
 from phasefusion.likelihood import LIKELIHOOD_XATOL, likelihood_search
 
 START = 0.01
@@ -20,7 +20,7 @@ def _search(monkeypatch, curve, start=START, span=SPAN):
         calls.append(value)
         return types.SimpleNamespace(neg2_log_likelihood=curve(value))
 
-    monkeypatch.setattr(kalman_baseline.fast, "forward_filter_fast", fake_filter)
+    monkeypatch.setattr(phasefusion.kalman_baseline.fast, "forward_filter_fast", fake_filter)
     return likelihood_search(None, None, lambda model, value: value, start, *span), calls
 
 

@@ -2,7 +2,7 @@
 
 import pytest
 
-from eval.regression import Drive, failures, load_drives, run_drive
+from phasefusion.eval.regression import Drive, failures, load_drives, run_drive
 
 DRIVES = load_drives()
 

@@ -10,7 +10,7 @@ from phasefusion.frames import LocalFrame, geodetic_to_ecef
 from phasefusion.gnss.ephemeris import rotate_earth
 from phasefusion.measurements import single_difference
 from phasefusion.model import POS, StateModel
-from smoother.factors import PhaseMeasurement, double_difference_factor, single_difference_factor
+from phasefusion.smoother.factors import PhaseMeasurement, double_difference_factor, single_difference_factor
 
 from .geometry import satellites_enu, state
 from .numerical import numerical_jacobian
@@ -65,7 +65,7 @@ def test_dd_factor_equals_gtsam_double_difference_factor(seed):
     ours = factor.unwhitenedError(values)
     jacobians = [np.zeros((7, 12))]
     reference = int(np.argmax(sat_ref_enu[:, 2] / np.linalg.norm(sat_ref_enu, axis=1)))
-    from smoother.factors import _dd_error
+    from phasefusion.smoother.factors import _dd_error
 
     _dd_error(MODEL, PhaseMeasurement(sat_ref_enu, sat_rov_enu, z, reference), factor, values, jacobians)
     H_ours = jacobians[0]

@@ -5,10 +5,10 @@ import gtsam
 import numpy as np
 import pytest
 
-from kalman_baseline.filter import forward_filter
-from kalman_baseline.rts import rts_smooth
+from phasefusion.kalman_baseline.filter import forward_filter
+from phasefusion.kalman_baseline.rts import rts_smooth
 from phasefusion.model import POS
-from smoother.graph import X, build_event_graph, chain_marginals, eliminate_in_time_order, gauss_newton, states
+from phasefusion.smoother.graph import X, build_event_graph, chain_marginals, eliminate_in_time_order, gauss_newton, states
 
 from .test_kalman_filter import _decimated, short_drive  # noqa: F401  (fixture)
 
@@ -44,7 +44,7 @@ def test_chain_marginals_equal_gtsam_marginals(real_run_dir):
     """On a GNSS-only run (30 s steps: well conditioned, where GTSAM's Cholesky-based Marginals works)."""
     from phasefusion.gnss.preprocess import preprocess
     from phasefusion.run import load_run
-    from kalman_baseline.inputs import filter_inputs
+    from phasefusion.kalman_baseline.inputs import filter_inputs
 
     run = load_run(real_run_dir / "run.toml")
     inputs = filter_inputs(run, preprocess(run))

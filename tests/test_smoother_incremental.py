@@ -4,10 +4,10 @@ invariant 2), and its final smoothed run equals the batch / RTS solution."""
 import numpy as np
 import pytest
 
-from kalman_baseline.filter import forward_filter
-from kalman_baseline.rts import rts_smooth
+from phasefusion.kalman_baseline.filter import forward_filter
+from phasefusion.kalman_baseline.rts import rts_smooth
 from phasefusion.model import POS
-from smoother.incremental import isam2_run
+from phasefusion.smoother.incremental import isam2_run
 
 from .test_kalman_filter import _decimated, short_drive  # noqa: F401  (fixture)
 
@@ -40,7 +40,7 @@ def test_newest_state_is_the_forward_filter(window):
 def test_final_isam2_estimate_is_the_batch_solution(window):
     """Relinearising, iSAM2 ends where batch Gauss-Newton does (both beyond the EKF's linearisation:
     RTS on the filter's points differs from them by ~30 µm here)."""
-    from smoother.graph import build_event_graph, gauss_newton, states
+    from phasefusion.smoother.graph import build_event_graph, gauss_newton, states
 
     model, inputs = window
     forward = forward_filter(model, inputs, keep_steps=True)
@@ -61,9 +61,9 @@ def test_interval_graph_newest_anchor_is_the_forward_filter(short_drive, start_s
     """At the full 1 kHz: after each update (one GNSS epoch and the interval before it) the newest
     anchor's estimate and marginal are the filter's state right after that epoch (DESIGN.md
     invariant 2), the GNSS factors linearised where the EKF did, at its prediction."""
-    from smoother.incremental import isam2_interval
-    from smoother.interval import build_interval_graph
-    from smoother.interval_layout import interval_layout
+    from phasefusion.smoother.incremental import isam2_interval
+    from phasefusion.smoother.interval import build_interval_graph
+    from phasefusion.smoother.interval_layout import interval_layout
 
     run, pre, inputs, folder = short_drive
     model, window = run.model, inputs.window(start_s, start_s + 1.5)
@@ -93,10 +93,10 @@ def test_isam2_relinearises_a_start_far_off_and_ends_at_the_batch_solution(short
     """From a baseline ~100 m wrong everywhere, over more epochs than iSAM2 holds (older anchors
     marginalised): the GNSS factors relinearised in the lag bring iSAM2's end to batch Gauss-Newton's;
     kept at the wrong start they leave it a fraction of a millimetre away."""
-    from smoother.graph import gauss_newton
-    from smoother.incremental import isam2_interval
-    from smoother.interval import A, build_interval_graph
-    from smoother.interval_layout import interval_layout
+    from phasefusion.smoother.graph import gauss_newton
+    from phasefusion.smoother.incremental import isam2_interval
+    from phasefusion.smoother.interval import A, build_interval_graph
+    from phasefusion.smoother.interval_layout import interval_layout
 
     run, pre, inputs, folder = short_drive
     model, window = run.model, _decimated(inputs.window(2.0, 14.5), 50)  # 20 Hz accelerometer, 12.5 s

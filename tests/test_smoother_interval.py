@@ -7,12 +7,12 @@ import dataclasses
 import numpy as np
 import pytest
 
-from kalman_baseline.filter import forward_filter
-from kalman_baseline.rts import rts_smooth
+from phasefusion.kalman_baseline.filter import forward_filter
+from phasefusion.kalman_baseline.rts import rts_smooth
 from phasefusion.model import POS
-from smoother.graph import build_event_graph, chain_marginals, eliminate_in_time_order, gauss_newton, states
-from smoother.interval import A, build_interval_graph, recover_interval
-from smoother.recovery import anchor_solution, marginal_layout, sample_solution
+from phasefusion.smoother.graph import build_event_graph, chain_marginals, eliminate_in_time_order, gauss_newton, states
+from phasefusion.smoother.interval import A, build_interval_graph, recover_interval
+from phasefusion.smoother.recovery import anchor_solution, marginal_layout, sample_solution
 
 from .test_kalman_filter import _decimated, short_drive  # noqa: F401  (fixture)
 

@@ -7,12 +7,12 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from kalman_baseline.filter import forward_filter
-from kalman_baseline.inputs import filter_inputs
-from kalman_baseline.rts import rts_smooth
-from kalman_baseline.solve import filter_run
+from phasefusion.kalman_baseline.filter import forward_filter
+from phasefusion.kalman_baseline.inputs import filter_inputs
+from phasefusion.kalman_baseline.rts import rts_smooth
+from phasefusion.kalman_baseline.solve import filter_run
 from phasefusion import cli
-from smoother.solve import smooth_run
+from phasefusion.smoother.solve import smooth_run
 
 from .test_kalman_filter import short_drive  # noqa: F401  (fixture)
 

@@ -8,7 +8,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from kalman_baseline.inputs import FilterInputs, GnssEpoch, interval_alpha, interval_lf_parameters, interval_models
+from phasefusion.kalman_baseline.inputs import FilterInputs, GnssEpoch, interval_alpha, interval_lf_parameters, interval_models
 from phasefusion.model import StateModel
 from phasefusion.standstill import STANDSTILL_MARGIN_S, standstill_epochs
 from phasefusion.tuning import MIN_DRIVING_S, driving_acceleration, gnss_acceleration
