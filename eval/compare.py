@@ -21,9 +21,12 @@ from tqdm.auto import tqdm
 from phasefusion.atomic import atomic_path
 from phasefusion.errors import PhasefusionError, PhasefusionWarning
 from phasefusion.gnss.preprocess import Preprocessed, accelerometer_mode, preprocess
+from phasefusion.kalman_baseline.solve import filter_run
 from phasefusion.model import StateModel
 from phasefusion.run import Run, load_run, read_model_file
+from phasefusion.smoother.solve import smooth_run
 from phasefusion.tables import QUANTITY_COLUMNS, read_table, write_table
+from phasefusion.tuning import identify_run
 
 from . import figures as F
 from .metrics import against_truth, sd_summary, u95_speed_kmh, without_truth
@@ -55,13 +58,11 @@ def _model(run: Run, model) -> StateModel:
     return read_model_file(model, base=run.model, accelerometer=accelerometer_mode(run))
 
 
-def _estimate(name: str, run: Run, model: StateModel, pre: Preprocessed) -> pd.DataFrame:
+def estimate(name: str, run: Run, model: StateModel, pre: Preprocessed) -> pd.DataFrame:
+    """The solution table of one estimator of ``ESTIMATORS`` ("filter", "batch" or "isam2") on a
+    preprocessed run."""
     if name == "filter":
-        from phasefusion.kalman_baseline.solve import filter_run
-
         return filter_run(run, model, pre=pre).solution
-    from phasefusion.smoother.solve import smooth_run
-
     return smooth_run(run, model, solver=name, pre=pre).solution
 
 
@@ -69,8 +70,6 @@ def _tuning(run: Run, pre: Preprocessed):
     """The noise identification of ``phasefusion tune`` for the Fig. 1 analogue, or None without one."""
     if run.accel is None:
         return None
-    from phasefusion.tuning import identify_run
-
     try:
         return identify_run(run, pre)
     except (ValueError, RuntimeError, np.linalg.LinAlgError) as exc:  # too short a run for the fits
@@ -222,7 +221,7 @@ def compare_run(run_toml, out_dir, solutions: dict | None = None, model=None, es
     to_run = [n for n in names if n not in tables]
     for name in tqdm(to_run, desc="compare", unit="estimator", disable=not (progress and to_run), leave=False):
         start = time.perf_counter()
-        tables[name], sources[name] = _estimate(name, run, state_model, pre), "computed"
+        tables[name], sources[name] = estimate(name, run, state_model, pre), "computed"
         seconds[name] = time.perf_counter() - start
         if save_solutions:
             saved.append(write_table(tables[name], out / f"solution_{name}.parquet"))

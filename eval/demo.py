@@ -14,6 +14,7 @@ from pathlib import Path
 from phasefusion.gnss.preprocess import accelerometer_mode, preprocess
 from phasefusion.run import load_run, write_model_file
 from phasefusion.sim.simulate import SimulationOptions, simulate
+from phasefusion.tuning import identify_run
 
 from .compare import compare_run
 
@@ -28,8 +29,6 @@ def run_demo(out_dir, progress: bool = True) -> dict:
     Writes ``out_dir/run/`` (the simulated run), ``out_dir/model.toml`` (the tuned model) and
     ``out_dir/report/`` (metrics, figures, report.html).
     """
-    from phasefusion.tuning import identify_run
-
     out = Path(out_dir)
     simulated = simulate(DEMO_SCENARIO, DEMO_SEED, out / "run", SimulationOptions(duration_s=DEMO_DURATION_S),
                          progress=progress)

@@ -19,6 +19,8 @@ import pandas as pd
 
 from phasefusion.atomic import atomic_path
 from phasefusion.gnss.preprocess import Preprocessed
+from phasefusion.gnss.qc import write_plots as qc_plots
+from phasefusion.tuning import write_plots as tuning_plots
 
 from .metrics import truth_at
 
@@ -264,13 +266,9 @@ def slips_and_fixes(pre: Preprocessed, path) -> Path:
 
 def structure_function(tuning, folder) -> Path:
     """Fig. 1 analogue: ``phasefusion.tuning.write_plots`` (structure functions and the Gauss–Markov fit)."""
-    from phasefusion.tuning import write_plots
-
-    return write_plots(tuning, folder)[0]
+    return tuning_plots(tuning, folder)[0]
 
 
 def sky_plot(pre: Preprocessed, folder) -> list[Path]:
     """The sky plot and the phase residuals of ``phasefusion.gnss.qc.write_plots``."""
-    from phasefusion.gnss.qc import write_plots
-
-    return write_plots(pre, folder)
+    return qc_plots(pre, folder)

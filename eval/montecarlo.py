@@ -29,7 +29,14 @@ from pathlib import Path
 from phasefusion import __version__
 from phasefusion.atomic import atomic_path
 from phasefusion.errors import PhasefusionError, PhasefusionWarning
+from phasefusion.gnss.preprocess import preprocess, run_options
+from phasefusion.run import load_run, model_from_table, model_to_table, read_model_file
 from phasefusion.sim.scenarios import SCENARIOS
+from phasefusion.sim.simulate import SimulationOptions, simulate
+from phasefusion.tuning import identify_run
+
+from .compare import estimate
+from .metrics import against_truth
 
 # the verdicts and summary files live in their own module; these names stay importable from here
 from .montecarlo_summary import (CHECKED_COLUMNS, COVERAGE_BAND, SUMMARY_CSV, SUMMARY_JSON,  # noqa: F401
@@ -64,8 +71,6 @@ def model_table(path, accelerometer: str | None = None) -> dict:
     """A model file (as ``tune`` writes it) as a JSON-able table of every parameter; bad files name
     themselves, and so does one tuned on the other accelerometer mode than ``accelerometer``
     (``phasefusion.run.read_model_file``)."""
-    from phasefusion.run import model_to_table, read_model_file
-
     return model_to_table(read_model_file(path, accelerometer=accelerometer))
 
 
@@ -110,16 +115,6 @@ def _scratch_root() -> str | None:
         return None
 
 
-def _solve(name: str, run, pre, model):
-    if name == "filter":
-        from phasefusion.kalman_baseline.solve import filter_run
-
-        return filter_run(run, model, pre=pre).solution
-    from phasefusion.smoother.solve import smooth_run
-
-    return smooth_run(run, model, pre=pre, solver=name).solution
-
-
 def _facts(meta: dict, pre, samples: int, options) -> dict:
     facts = pre.facts
     return {"phasefusion_version": __version__, "samples": samples, "gnss_epochs": int(facts["epochs"]),
@@ -153,11 +148,6 @@ def run_seed(scenario: str, seed: int, duration_s: float | None, out_dir: str | 
         {name: eval.metrics.against_truth(...)}, "timings_s": {stage: s}, "facts": {...},
         "worker": {"host", "pid"}}, and with ``tune`` "tuned": the identified parameters.
     """
-    from phasefusion.eval.metrics import against_truth
-    from phasefusion.gnss.preprocess import preprocess, run_options
-    from phasefusion.run import load_run, model_from_table
-    from phasefusion.sim.simulate import SimulationOptions, simulate
-
     duration_s = float(SCENARIOS[scenario][1] if duration_s is None else duration_s)
     estimators = list(estimators)
     target = result_path(out_dir, seed)
@@ -184,14 +174,12 @@ def run_seed(scenario: str, seed: int, duration_s: float | None, out_dir: str | 
         state_model = run.model if model is None else model_from_table("the Monte Carlo's model", model)
         tuned = None
         if tune:
-            from phasefusion.tuning import identify_run
-
             tuning = identify_run(run, pre)
             state_model = tuning.apply(state_model)
             tuned = tuning.parameters()
             lap("tune")
         for name in estimators:
-            solution = _solve(name, run, pre, state_model)
+            solution = estimate(name, run, state_model, pre)
             lap(name)
             metrics[name] = against_truth(solution, run.truth, source=f"{scenario} seed {seed} {name}")
             lap(f"{name}_metrics")

@@ -34,9 +34,11 @@ from numba import njit
 from phasefusion.measurements import phase_variance_scale
 from phasefusion.model import StateModel
 
-from .filter import (STATUS_COAST, STATUS_FIXED, STATUS_INIT, FilterResult, _update, gnss_linearization,
-                     initial_state)
-from .inputs import FilterInputs, interval_alpha, interval_lf_parameters, interval_of
+from phasefusion.problem import EstimationProblem
+from phasefusion.rules import gap_threshold_s
+from phasefusion.schedule import ProcessSchedule, process_schedule
+
+from .filter import STATUS_COAST, STATUS_FIXED, STATUS_INIT, FilterResult, _update, forward_filter, gnss_linearization
 
 CHUNK_SAMPLES = 4096  # longest piece between two checkpoints: the RTS pass's buffers stay at 10 MB
 LOG_2PI = float(np.log(2.0 * np.pi))
@@ -218,8 +220,8 @@ class Checkpoints:
 
     Attributes:
         x: (c + 1, 12); P: (c + 1, 12, 12); t_rel_s: (c + 1,); start, stop, gnss: (c,) int64;
-        lf_sigma, lf_rate: (c,) a_lf's σ and B over each piece (``inputs.interval_lf_parameters``);
-        alpha: (c, 3) α over each piece (``inputs.interval_alpha``).
+        interval: (c,) int64, the interval of the GNSS epochs each piece lies in (a piece never
+        crosses an epoch); schedule: the process noise of those intervals.
     """
 
     x: np.ndarray
@@ -228,9 +230,14 @@ class Checkpoints:
     start: np.ndarray
     stop: np.ndarray
     gnss: np.ndarray
-    lf_sigma: np.ndarray
-    lf_rate: np.ndarray
-    alpha: np.ndarray
+    interval: np.ndarray
+    schedule: ProcessSchedule
+
+    def piece_parameters(self):
+        """(α (c, 3), B (c,), σ_lf (c,)) over each piece, contiguous, as the compiled kernels take them."""
+        s, j = self.schedule, self.interval
+        return (np.ascontiguousarray(s.alpha_m2ps5[j]), np.ascontiguousarray(s.lf_rate_per_s[j]),
+                np.ascontiguousarray(s.lf_sigma_mps2[j]))
 
 
 def _pieces(boundaries: np.ndarray, n: int, chunk: int):
@@ -249,7 +256,7 @@ def _pieces(boundaries: np.ndarray, n: int, chunk: int):
     return np.ascontiguousarray(start), np.ascontiguousarray(stop), np.ascontiguousarray(gnss)
 
 
-def forward_filter_fast(model: StateModel, inputs: FilterInputs, differences: str = "single",
+def forward_filter_fast(model: StateModel, inputs: EstimationProblem, differences: str = "single",
                         covariance: str = "full") -> FilterResult:
     """``forward_filter`` with the accelerometer steps compiled (same result, same order of events).
 
@@ -257,14 +264,12 @@ def forward_filter_fast(model: StateModel, inputs: FilterInputs, differences: st
         covariance: "full" keeps P (n, 12, 12); "marginal" keeps only P (n, 13): the 12 variances
             and cov(v_e, v_n), what a solution table needs (see ``tables.solution_table``).
     """
-    if inputs.accel_t_rel_s is None:
-        from .filter import forward_filter  # GNSS-only runs are short: the reference is fast enough
-
+    if inputs.accel_t_rel_s is None:  # GNSS-only runs are short: the reference is fast enough
         return forward_filter(model, inputs, differences)
     return _forward(model, inputs, differences, covariance, None)[0]
 
 
-def forward_filter_checkpointed(model: StateModel, inputs: FilterInputs, differences: str = "single",
+def forward_filter_checkpointed(model: StateModel, inputs: EstimationProblem, differences: str = "single",
                                 covariance: str = "marginal", chunk_samples: int = CHUNK_SAMPLES):
     """``forward_filter_fast`` of a run with accelerometers, keeping the checkpoints of the RTS pass.
 
@@ -278,7 +283,7 @@ def forward_filter_checkpointed(model: StateModel, inputs: FilterInputs, differe
     return _forward(model, inputs, differences, covariance, int(chunk_samples))
 
 
-def accel_coupling(inputs: FilterInputs) -> np.ndarray:
+def accel_coupling(inputs: EstimationProblem) -> np.ndarray:
     """(n, 2) each sample's grade coupling on v_u as the kernels take it (zeros where the inputs have none)."""
     if inputs.accel_grade_coupling_per_s is None:
         return np.zeros((inputs.accel_t_rel_s.size, 2))
@@ -291,7 +296,7 @@ def filter_parameters(model: StateModel):
     return alpha, model.lf_rate_per_s, model.lf_sigma_mps2, model.clock_rw_psd_m2ps, model.accel_sigma_mps2**2
 
 
-def _forward(model: StateModel, inputs: FilterInputs, differences: str, covariance: str, chunk: int | None):
+def _forward(model: StateModel, inputs: EstimationProblem, differences: str, covariance: str, chunk: int | None):
     """The compiled forward pass; checkpoints kept when a chunk length is given (else None)."""
     if covariance not in ("full", "marginal"):
         raise ValueError(f"covariance must be 'full' or 'marginal', not {covariance!r}")
@@ -301,7 +306,7 @@ def _forward(model: StateModel, inputs: FilterInputs, differences: str, covarian
     n = t_acc.size
     gnss_t = inputs.gnss_t_rel_s
     t_prev = float(min(t_acc[0], gnss_t[0]))
-    x, P = initial_state(model, inputs, t_prev)
+    x, P = inputs.initial_state(model, t_prev)
     out_x = np.empty((n, 12))
     out_P = np.empty((n, 12, 12)) if covariance == "full" else np.empty((n, 13))
     _, _, _, q_tau, r_var = filter_parameters(model)
@@ -311,11 +316,12 @@ def _forward(model: StateModel, inputs: FilterInputs, differences: str, covarian
     boundaries = np.searchsorted(t_acc, gnss_t, side="right")
     keep = chunk is not None
     start, stop, gnss = _pieces(boundaries, n, chunk if keep else n)
-    # a_lf's σ and B per piece: a piece never crosses an epoch, so it lies in one interval of them
+    # the process noise per piece: a piece never crosses an epoch, so it lies in one interval of them
     piece_interval = gnss.copy()  # pieces of samples alone lie in the interval of their first sample
-    piece_interval[gnss < 0] = interval_of(inputs, t_acc[start[gnss < 0]])
-    piece_sigma, piece_rate = (v[piece_interval] for v in interval_lf_parameters(model, inputs))
-    piece_alpha = np.ascontiguousarray(interval_alpha(model, inputs)[piece_interval])
+    piece_interval[gnss < 0] = inputs.interval_of(t_acc[start[gnss < 0]])
+    schedule = process_schedule(model, inputs)
+    piece_alpha = np.ascontiguousarray(schedule.alpha_m2ps5[piece_interval])
+    piece_rate, piece_sigma = schedule.lf_rate_per_s[piece_interval], schedule.lf_sigma_mps2[piece_interval]
     c = start.size + 1 if keep else 0
     ck_x, ck_P, ck_t = np.empty((c, 12)), np.empty((c, 12, 12)), np.empty(c)
     nis, nis_dof = [], []
@@ -347,12 +353,12 @@ def _forward(model: StateModel, inputs: FilterInputs, differences: str, covarian
     checkpoints = None
     if keep:
         ck_x[-1], ck_P[-1], ck_t[-1] = x, P, t_prev
-        checkpoints = Checkpoints(ck_x, ck_P, ck_t, start, stop, gnss, piece_sigma, piece_rate, piece_alpha)
+        checkpoints = Checkpoints(ck_x, ck_P, ck_t, start, stop, gnss, piece_interval, schedule)
     status = np.full(n, STATUS_FIXED, dtype=object)
     last = np.searchsorted(gnss_t, t_acc, side="right") - 1  # the last GNSS epoch at or before each sample
     status[last < 0] = STATUS_INIT
     age = t_acc - gnss_t[np.maximum(last, 0)]
-    status[(last >= 0) & (age > 1.5 * inputs.gnss_interval_s)] = STATUS_COAST
+    status[(last >= 0) & (age > gap_threshold_s(inputs.gnss_interval_s))] = STATUS_COAST
     result = FilterResult(t_acc, out_x, out_P, status.astype(str), gnss_t, np.array(nis), np.array(nis_dof),
                           neg2_log_likelihood=neg2_log_likelihood)
     return result, checkpoints

@@ -32,7 +32,7 @@ from phasefusion.model import StateModel
 from .fast import (CHUNK_SAMPLES, Checkpoints, _accel_segment, _propagate, _store_covariance, accel_coupling,
                    filter_parameters, forward_filter_checkpointed)
 from .filter import FilterResult, forward_filter
-from .inputs import FilterInputs
+from phasefusion.problem import EstimationProblem
 from .rts import rts_smooth
 
 
@@ -184,7 +184,7 @@ def _backward(ck_x, ck_P, ck_t, start, stop, gnss, piece_sigma, piece_rate, piec
     return mismatch
 
 
-def rts_backward(model: StateModel, inputs: FilterInputs, forward: FilterResult, checkpoints: Checkpoints,
+def rts_backward(model: StateModel, inputs: EstimationProblem, forward: FilterResult, checkpoints: Checkpoints,
                  covariance: str = "marginal"):
     """The RTS pass from a checkpointed forward run; smoothed states at every accelerometer sample.
 
@@ -207,7 +207,8 @@ def rts_backward(model: StateModel, inputs: FilterInputs, forward: FilterResult,
     out_P = np.empty((n, 12, 12)) if covariance == "full" else np.empty((n, 13))
     ck = checkpoints
     _, _, _, q_tau, r_var = filter_parameters(model)
-    mismatch = _backward(ck.x, ck.P, ck.t_rel_s, ck.start, ck.stop, ck.gnss, ck.lf_sigma, ck.lf_rate, ck.alpha,
+    alpha, rate, sigma = ck.piece_parameters()
+    mismatch = _backward(ck.x, ck.P, ck.t_rel_s, ck.start, ck.stop, ck.gnss, sigma, rate, alpha,
                          forward.gnss_t_rel_s, t_acc, z_acc, accel_coupling(inputs), q_tau, r_var,
                          np.ascontiguousarray(forward.x),
                          out_x, out_P, *buffers)
@@ -221,7 +222,7 @@ def marginal_covariance(P: np.ndarray) -> np.ndarray:
     return np.column_stack([np.einsum("nii->ni", P), P[:, 3, 4]])
 
 
-def rts_smooth_fast(model: StateModel, inputs: FilterInputs, differences: str = "single",
+def rts_smooth_fast(model: StateModel, inputs: EstimationProblem, differences: str = "single",
                     covariance: str = "marginal", chunk_samples: int = CHUNK_SAMPLES):
     """Forward filter and RTS pass of a run, compiled and memory-lean.
 

@@ -25,12 +25,12 @@ import numpy as np
 import scipy.linalg
 
 from phasefusion.measurements import double_difference, single_difference
-from phasefusion.model import N_STATES, POS, VEL, StateModel
-
-from .inputs import FilterInputs, interval_models, interval_of
+from phasefusion.model import N_STATES, StateModel
+from phasefusion.problem import ACCEL, GNSS, EstimationProblem
+from phasefusion.rules import gap_threshold_s
+from phasefusion.schedule import process_schedule
 
 STATUS_INIT, STATUS_FIXED, STATUS_COAST = "init", "fixed", "coast"
-MAX_SPEED_MPS = 70.0  # bound of the vehicle's speed, for the prior before the first GNSS epoch
 
 
 @dataclass
@@ -58,34 +58,6 @@ class FilterResult:
     neg2_log_likelihood: float = float("nan")
 
 
-def _events(inputs: FilterInputs):
-    """(time, kind, index) of every event, sorted; kind 0 = accelerometer, 1 = GNSS."""
-    events = [(g.t_rel_s, 1, j) for j, g in enumerate(inputs.gnss)]
-    if inputs.accel_t_rel_s is not None:
-        events += [(t, 0, i) for i, t in enumerate(inputs.accel_t_rel_s)]
-    events.sort()
-    return events
-
-
-def initial_state(model: StateModel, inputs: FilterInputs, t_start: float):
-    """Prior (x0, P0) at t_start: the first fixed epoch's baseline and velocity, the model's σ.
-
-    Where the first fixed epoch comes after t_start, the position σ grows by MAX_SPEED_MPS times
-    the gap (the filter knows nothing of the motion before it).
-    """
-    first = inputs.gnss[0]
-    x0 = np.zeros(N_STATES)
-    P0 = model.P0()
-    x0[POS] = first.fixed_baseline_enu_m
-    gap = max(first.t_rel_s - t_start, 0.0)
-    P0[POS, POS] = (model.init_sigma_pos_m + MAX_SPEED_MPS * gap) ** 2 * np.eye(3)
-    if np.all(np.isfinite(first.velocity_enu_mps)):
-        x0[VEL] = first.velocity_enu_mps
-    else:
-        P0[VEL, VEL] = MAX_SPEED_MPS**2 * np.eye(3)
-    return x0, P0
-
-
 def _update(x, P, H, y, R):
     """(x, P, NIS yᵀS⁻¹y, log det(2πS)) after the update with innovation y."""
     S = H @ P @ H.T + R
@@ -110,7 +82,7 @@ def gnss_linearization(model: StateModel, x: np.ndarray, epoch, differences: str
     return lin.H, z - lin.prediction + lin.H @ x, lin.R
 
 
-def forward_filter(model: StateModel, inputs: FilterInputs, differences: str = "single",
+def forward_filter(model: StateModel, inputs: EstimationProblem, differences: str = "single",
                    keep_steps: bool = False) -> FilterResult:
     """Run the multi-rate filter over all events (the plain reference implementation).
 
@@ -120,40 +92,40 @@ def forward_filter(model: StateModel, inputs: FilterInputs, differences: str = "
         differences: "single" (τ estimated, the paper) or "double".
         keep_steps: keep every step's prediction and linearisation (for RTS and checks).
     """
-    events = _events(inputs)
-    models = interval_models(model, inputs)  # a_lf's σ per interval of the GNSS epochs
-    interval = interval_of(inputs, [t for t, _, _ in events])
+    events = inputs.events()
+    schedule = process_schedule(model, inputs)
+    interval = inputs.interval_of([t for t, _, _ in events])
     gnss_only = inputs.accel_t_rel_s is None
     t_prev = events[0][0]
-    x, P = initial_state(model, inputs, t_prev)
+    x, P = inputs.initial_state(model, t_prev)
     R_acc = model.accel_sigma_mps2**2 * np.eye(2)
     out_t, out_x, out_P, out_status, steps = [], [], [], [], []
     nis, nis_dof, gnss_t = [], [], []
     neg2_log_likelihood = 0.0
     last_fix = None
     for (t, kind, index), j in zip(events, interval):
-        Phi, Q = models[j].discretize(max(t - t_prev, 0.0))
+        Phi, Q = schedule.model_of(j).discretize(max(t - t_prev, 0.0))
         x_pred = Phi @ x  # eq. (9), (11)
         P_pred = Phi @ P @ Phi.T + Q  # eq. (18)
-        if kind == 0:
+        if kind == ACCEL:
             H, z_lin, R = inputs.accel_h(index), inputs.accel_enu_mps2[index], R_acc  # linear: z_lin = z
         else:
             H, z_lin, R = gnss_linearization(model, x_pred, inputs.gnss[index], differences)
         x, P, s, logdet = _update(x_pred, P_pred, H, z_lin - H @ x_pred, R)
         neg2_log_likelihood += s + logdet
-        if kind == 1:
+        if kind == GNSS:
             nis.append(s)
             nis_dof.append(H.shape[0])
             gnss_t.append(t)
             last_fix = t
-        is_output = (kind == 0) or gnss_only
+        is_output = (kind == ACCEL) or gnss_only
         if is_output:
             out_t.append(t)
             out_x.append(x)
             out_P.append(P)
             if last_fix is None:
                 out_status.append(STATUS_INIT)
-            elif t - last_fix > 1.5 * inputs.gnss_interval_s:
+            elif t - last_fix > gap_threshold_s(inputs.gnss_interval_s):
                 out_status.append(STATUS_COAST)
             else:
                 out_status.append(STATUS_FIXED)

@@ -16,7 +16,7 @@ from phasefusion.tables import solution_table
 from .fast import forward_filter_fast
 from .fast_rts import rts_smooth_fast
 from .filter import FilterResult
-from .inputs import filter_inputs
+from phasefusion.problem import estimation_problem
 
 
 @dataclass(frozen=True)
@@ -39,7 +39,7 @@ def filter_run(run: Run, model: StateModel | None = None, smooth_rts: bool = Fal
     """
     model = run.model if model is None else model
     pre = preprocess(run) if pre is None else pre
-    inputs = filter_inputs(run, pre)
+    inputs = estimation_problem(run, pre)
     if smooth_rts:
         result, x, P = rts_smooth_fast(model, inputs, differences=differences, covariance="marginal")
     else:

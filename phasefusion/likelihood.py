@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import optimize
 
+from .kalman_baseline import fast
 from .model import StateModel
 
 # a_lf below R̂'s detection limit: σ by the likelihood, from the limit down to a hundredth of it
@@ -63,13 +64,11 @@ def likelihood_search(model: StateModel, inputs, replace, start: float, down: fl
     Raises:
         ValueError: the likelihood is not finite anywhere in the range.
     """
-    from phasefusion.kalman_baseline.fast import forward_filter_fast
-
     tried = {}
 
     def neg2_log_likelihood(log_value):
         value = float(np.exp(log_value))
-        result = forward_filter_fast(replace(model, value), inputs, covariance="marginal")
+        result = fast.forward_filter_fast(replace(model, value), inputs, covariance="marginal")
         tried[value] = result.neg2_log_likelihood if np.isfinite(result.neg2_log_likelihood) else np.inf
         return tried[value]
 
@@ -124,7 +123,7 @@ def standstill_ratio_by_likelihood(model: StateModel, inputs, axes=(0, 1, 2)) ->
     While the vehicle stands its acceleration is nil, and the random walk of the driving lets v and r
     wander between GNSS epochs as if it drove; fitted to a run that stands 59 % of the time (20 s of
     `paper`) one α_U left the filter's v_u covered 0.897 within 2σ while moving, 0.992 standing. Only
-    the intervals of GNSS epochs a standstill spans take the ratio (``phasefusion.kalman_baseline.inputs.interval_alpha``).
+    the intervals of GNSS epochs a standstill spans take the ratio (``phasefusion.problem.interval_alpha``).
     On `paper` all three axes together come out near 2e-4 (sharply: a tenth of it costs 70 in
     -2 log L), the horizontal's a_lf still wandering; the vertical alone then goes to the bound, the
     likelihood flat below about 1e-5 of the driving's: a true standstill.

@@ -67,7 +67,7 @@ def accelerometer_h(grade_coupling_per_s=None) -> np.ndarray:
     ``grade_coupling_per_s`` is each sample's coefficient on v_u (East, North; 1/s): a restored
     accelerometer senses the gravity the road's grade tilts into its forward axis, and above a
     speed the grade is taken from the state itself, du/ds = v_u / |v_h|
-    (``phasefusion.kalman_baseline.inputs``, ``accel_restore.grade_coupling``). None: no such term.
+    (``phasefusion.problem``, ``accel_restore.grade_coupling``). None: no such term.
     """
     if grade_coupling_per_s is None:
         return ACCEL_H.copy()

@@ -38,10 +38,12 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 from scipy import integrate, optimize, signal
 
+from .atomic import atomic_path
 from .errors import PhasefusionError
 from .gnss.preprocess import Preprocessed
 from .accel_restore import regular_stretches
@@ -52,6 +54,7 @@ from .likelihood import (Profile, alpha_up_by_likelihood, driving_lf_sigma_by_li
                          with_driving_lf_sigma)
 from .measurements import rotate_accelerometer
 from .model import StateModel
+from .problem import estimation_problem
 from .standstill import standstill_epochs
 
 SAVGOL_WINDOW_S = 0.5
@@ -306,11 +309,10 @@ def gnss_acceleration(pre: Preprocessed):
 
 def identify_run(run, pre: Preprocessed) -> Tuning:
     """``identify`` on a run with an accelerometer, its samples and θ as the filter takes them
-    (``filter_inputs``), then what the filter's likelihood chooses (``phasefusion.likelihood``):
+    (``estimation_problem``), then what the filter's likelihood chooses (``phasefusion.likelihood``):
     α_U, and σ_lf where the autocorrelation cannot see a_lf."""
-    from phasefusion.kalman_baseline.inputs import filter_inputs  # θ: course over ground + mounting yaw, or theta_deg
 
-    inputs = filter_inputs(run, pre)
+    inputs = estimation_problem(run, pre)
     grade_offset = None
     if inputs.accel_grade_coupling_per_s is not None:  # what the filter adds back of the heights' grade
         grade_offset = inputs.accel_enu_mps2 - np.column_stack(rotate_accelerometer(
@@ -357,7 +359,7 @@ def identify(pre: Preprocessed, accel_t_rel_s, ax_mps2, ay_mps2, theta_rad, grad
         accel_t_rel_s, ax_mps2, ay_mps2: the accelerometer samples (times relative to pre.t0_s).
         theta_rad: θ of eq. (1) at each sample.
         grade_coupling_per_s, grade_offset_enu_mps2: (n, 2) each, where the estimators take the
-            road's grade from v_u (``phasefusion.kalman_baseline.inputs``): the accelerometer is then compared
+            road's grade from v_u (``phasefusion.problem``): the accelerometer is then compared
             as they model it, z - c v_u with v_u the GNSS-only one, so that a_lf is not also made
             to carry the heights' grade error that v_u now carries.
     """
@@ -449,10 +451,6 @@ def write_plots(tuning: Tuning, folder) -> list:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import matplotlib.ticker
-    from pathlib import Path
-
-    from .atomic import atomic_path
-
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     profiles = []  # (search, its start's name, x label, title)

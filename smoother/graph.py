@@ -20,9 +20,9 @@ from dataclasses import dataclass
 import gtsam
 import numpy as np
 
-from phasefusion.kalman_baseline.filter import _events, initial_state
-from phasefusion.kalman_baseline.inputs import FilterInputs, interval_models, interval_of
 from phasefusion.model import N_STATES, POS, StateModel
+from phasefusion.problem import ACCEL, EstimationProblem
+from phasefusion.schedule import process_schedule
 
 from .factors import PhaseMeasurement, double_difference_factor, single_difference_factor
 
@@ -36,7 +36,7 @@ class EventGraph:
 
     Attributes:
         graph: the nonlinear factor graph; initial: initial values (every key).
-        times: (K,) event times; kinds: (K,) 0 accelerometer, 1 GNSS; output: (K,) output row or -1.
+        times: (K,) event times; kinds: (K,) ``problem.ACCEL`` or ``problem.GNSS``; output: (K,) output row or -1.
     """
 
     graph: gtsam.NonlinearFactorGraph
@@ -65,7 +65,7 @@ def _linear(keys_blocks, b, cov):
     return gtsam.LinearContainerFactor(factor, zero)
 
 
-def build_event_graph(model: StateModel, inputs: FilterInputs, initial_states: np.ndarray | None = None,
+def build_event_graph(model: StateModel, inputs: EstimationProblem, initial_states: np.ndarray | None = None,
                       differences: str = "single", robust_k: float | None = None) -> EventGraph:
     """The plain graph of a (short) run.
 
@@ -73,12 +73,12 @@ def build_event_graph(model: StateModel, inputs: FilterInputs, initial_states: n
         initial_states: (K, 12) initial values per event (e.g. the forward filter's); None: the
             prior mean everywhere (GNSS factors are then set at it).
     """
-    events = _events(inputs)
+    events = inputs.events()
     times = np.array([e[0] for e in events])
     kinds = np.array([e[1] for e in events])
-    models = interval_models(model, inputs)  # a_lf's σ per interval of the GNSS epochs
-    interval = interval_of(inputs, times)
-    x0, P0 = initial_state(model, inputs, times[0])
+    schedule = process_schedule(model, inputs)
+    interval = inputs.interval_of(times)
+    x0, P0 = inputs.initial_state(model, times[0])
     graph = gtsam.NonlinearFactorGraph()
     initial = gtsam.Values()
     graph.add(gtsam.PriorFactorVector(X(0), x0, gtsam.noiseModel.Gaussian.Covariance(P0)))
@@ -90,13 +90,13 @@ def build_event_graph(model: StateModel, inputs: FilterInputs, initial_states: n
         x_init = x0 if initial_states is None else initial_states[k]
         initial.insert(X(k), np.asarray(x_init, float))
         if k > 0:
-            Phi, Q = models[interval[k]].discretize(max(t - times[k - 1], 0.0))
+            Phi, Q = schedule.model_of(interval[k]).discretize(max(t - times[k - 1], 0.0))
             if np.any(np.diag(Q) > 0):
                 graph.add(_linear([(X(k - 1), -Phi), (X(k), np.eye(N_STATES))], np.zeros(N_STATES), Q))
             else:  # the same instant: the states are equal (a very stiff constraint)
                 graph.add(_linear([(X(k - 1), -np.eye(N_STATES)), (X(k), np.eye(N_STATES))], np.zeros(N_STATES),
                                   1e-18 * np.eye(N_STATES)))
-        if kind == 0:
+        if kind == ACCEL:
             graph.add(_linear([(X(k), inputs.accel_h(index))], inputs.accel_enu_mps2[index], R_acc))
             output[k] = n_out
             n_out += 1

@@ -33,7 +33,7 @@ import gtsam
 import numpy as np
 from tqdm.auto import tqdm
 
-from phasefusion.kalman_baseline.inputs import FilterInputs
+from phasefusion.problem import EstimationProblem
 from phasefusion.model import N_STATES, POS, StateModel
 
 from .graph import X, build_event_graph, gauss_newton, states
@@ -59,7 +59,7 @@ class IncrementalResult:
     graph: gtsam.NonlinearFactorGraph | None = None
 
 
-def isam2_run(model: StateModel, inputs: FilterInputs, initial_states: np.ndarray, relinearize: bool = True,
+def isam2_run(model: StateModel, inputs: EstimationProblem, initial_states: np.ndarray, relinearize: bool = True,
               differences: str = "single") -> IncrementalResult:
     """Feed the run's factors to iSAM2 event by event.
 

@@ -23,8 +23,8 @@ from dataclasses import dataclass, field
 import gtsam
 import numpy as np
 
-from phasefusion.kalman_baseline.filter import initial_state
-from phasefusion.kalman_baseline.inputs import FilterInputs, interval_models, interval_of
+from phasefusion.problem import EstimationProblem
+from phasefusion.schedule import process_schedule
 from phasefusion.model import N_STATES, StateModel
 
 from .factors import PhaseMeasurement, double_difference_factor, single_difference_factor
@@ -36,6 +36,23 @@ S = gtsam.symbol_shorthand.S  # eliminated accelerometer-rate states (reference 
 ELIMINATIONS = ("compiled", "gtsam")
 
 
+@dataclass(frozen=True)
+class ReferenceInterval:
+    """One interval eliminated by GTSAM (the reference elimination).
+
+    Attributes:
+        bayes_net: p(s_1 … s_M | A(j), A(j+1)), or None for an interval without inner samples.
+        keys: the M keys S(i) of its samples; times_rel_s: (M,) their times; samples: (M,) their
+            accelerometer sample indices; factor: what elimination left on (A(j), A(j+1)).
+    """
+
+    bayes_net: gtsam.GaussianBayesNet | None
+    keys: list
+    times_rel_s: np.ndarray
+    samples: np.ndarray
+    factor: gtsam.JacobianFactor
+
+
 @dataclass
 class IntervalGraph:
     """The anchor graph and how to recover each interval's eliminated states.
@@ -45,8 +62,8 @@ class IntervalGraph:
         anchor_times: (J,) anchor times; layout: which samples lie in which interval, and each
             anchor's own sample (``layout.anchor_sample``, -1 for none).
         algebra: the compiled elimination's inputs (its recovery reruns it), or None.
-        intervals: with the reference elimination, per interval j (between A(j) and A(j+1)) the
-            Bayes net of its eliminated states, their keys S(...), times and sample indices.
+        intervals: with the reference elimination, per interval j (between A(j) and A(j+1)) its
+            ``ReferenceInterval``.
     """
 
     graph: gtsam.NonlinearFactorGraph
@@ -55,10 +72,6 @@ class IntervalGraph:
     layout: IntervalLayout
     algebra: IntervalAlgebra | None = None
     intervals: list = field(default_factory=list)
-
-    @property
-    def anchor_accel(self) -> np.ndarray:
-        return self.layout.anchor_sample
 
 
 def _whitened(cov):
@@ -73,14 +86,14 @@ def _container(factor: gtsam.JacobianFactor, keys) -> gtsam.LinearContainerFacto
     return gtsam.LinearContainerFactor(factor, zero)
 
 
-def _accel(model, key, inputs: FilterInputs, index: int):
+def _accel(model, key, inputs: EstimationProblem, index: int):
     """Accelerometer sample ``index`` on state ``key`` (its grade coupling on v_u included)."""
     W = _whitened(model.accel_sigma_mps2**2 * np.eye(2))
     return gtsam.JacobianFactor(key, W @ inputs.accel_h(index), W @ inputs.accel_enu_mps2[index],
                                 gtsam.noiseModel.Unit.Create(2))
 
 
-def build_interval_graph(model: StateModel, inputs: FilterInputs, anchor_initial: np.ndarray | None = None,
+def build_interval_graph(model: StateModel, inputs: EstimationProblem, anchor_initial: np.ndarray | None = None,
                          differences: str = "single", elimination: str = "compiled",
                          layout: IntervalLayout | None = None) -> IntervalGraph:
     """Anchors at the first sample, every GNSS epoch and the last sample; one interval factor each.
@@ -96,7 +109,7 @@ def build_interval_graph(model: StateModel, inputs: FilterInputs, anchor_initial
         raise ValueError(f"elimination must be one of {ELIMINATIONS}, not {elimination!r}")
     layout = interval_layout(inputs) if layout is None else layout
     anchors = layout.anchor_times
-    x0, P0 = initial_state(model, inputs, anchors[0])
+    x0, P0 = inputs.initial_state(model, anchors[0])
     x_init = np.tile(x0, (anchors.size, 1)) if anchor_initial is None else np.asarray(anchor_initial, float)
     graph = gtsam.NonlinearFactorGraph()
     initial = gtsam.Values()
@@ -108,8 +121,8 @@ def build_interval_graph(model: StateModel, inputs: FilterInputs, anchor_initial
         algebra = interval_algebra(model, inputs, layout)
         Aa, Ab, rhs = interval_factors(*algebra.kernel_arguments())
     else:
-        models = interval_models(model, inputs)
-        intervals = [_gtsam_interval(model, inputs, layout, j, models) for j in range(anchors.size - 1)]
+        schedule = process_schedule(model, inputs)
+        intervals = [_gtsam_interval(model, inputs, layout, j, schedule) for j in range(anchors.size - 1)]
     unit = gtsam.noiseModel.Unit.Create(rhs.shape[1] if algebra is not None else N_STATES)
     for j, t in enumerate(anchors):
         initial.insert(A(j), x_init[j])
@@ -124,16 +137,13 @@ def build_interval_graph(model: StateModel, inputs: FilterInputs, anchor_initial
         if algebra is not None:
             factor = gtsam.JacobianFactor(A(j - 1), Aa[j - 1], A(j), Ab[j - 1], rhs[j - 1], unit)
         else:
-            factor = intervals[j - 1][4]
+            factor = intervals[j - 1].factor
         graph.add(_container(factor, [A(j - 1), A(j)]))
-    return IntervalGraph(graph, initial, anchors, layout, algebra, [iv[:4] for iv in intervals])
+    return IntervalGraph(graph, initial, anchors, layout, algebra, intervals)
 
 
-def _gtsam_interval(model, inputs, layout, j, models):
-    """The reference elimination of interval j: its chain of factors, the samples eliminated by GTSAM (QR).
-
-    Returns (bayes_net or None, keys, times, sample indices, factor on (A(j), A(j+1))).
-    """
+def _gtsam_interval(model, inputs, layout, j, schedule):
+    """The reference elimination of interval j: its chain of factors, the samples eliminated by GTSAM (QR)."""
     begin, count = layout.first[j], layout.count[j]
     inside = np.arange(begin, begin + count)
     keys = [S(int(i)) for i in inside]
@@ -141,7 +151,7 @@ def _gtsam_interval(model, inputs, layout, j, models):
     times = np.concatenate([[layout.anchor_times[j]], inputs.accel_t_rel_s[inside] if count else [],
                             [layout.anchor_times[j + 1]]])
     linear = gtsam.GaussianFactorGraph()
-    own = models[int(interval_of(inputs, layout.anchor_times[j + 1]))]  # its a_lf (σ, B)
+    own = schedule.model_of(int(inputs.interval_of(layout.anchor_times[j + 1])))  # its process noise
     for i in range(len(chain) - 1):
         Phi, Q = own.discretize(times[i + 1] - times[i])
         W = _whitened(Q)
@@ -150,12 +160,12 @@ def _gtsam_interval(model, inputs, layout, j, models):
     for key, index in zip(keys, inside):
         linear.add(_accel(model, key, inputs, int(index)))
     if not keys:
-        return None, keys, times[1:-1], inside, gtsam.JacobianFactor(linear)
+        return ReferenceInterval(None, keys, times[1:-1], inside, gtsam.JacobianFactor(linear))
     ordering = gtsam.Ordering()
     for key in keys:
         ordering.push_back(key)
     bayes_net, remaining = linear.eliminatePartialSequential(ordering, gtsam.EliminateQR)
-    return bayes_net, keys, times[1:-1], inside, gtsam.JacobianFactor(remaining)
+    return ReferenceInterval(bayes_net, keys, times[1:-1], inside, gtsam.JacobianFactor(remaining))
 
 
 def recover_interval(bayes_net, keys, key_a, key_b, x_a, x_b, C_joint):

@@ -27,7 +27,7 @@ so mean_i = A_i x_a + B_i x_b + c_i and Cov_i = [A_i B_i] C [A_i B_i]ᵀ + Ω_i 
 The state splits into groups no factor couples (by the model: E axis with a_lf_e, N with a_lf_n,
 U, τ; found from the sparsity in ``interval_layout``), so each group's chain is run alone at its
 own small size n_g (arrays padded to the largest; loops run over the n_g real states only). A
-restored accelerometer that takes the road's grade from v_u (``phasefusion.kalman_baseline.inputs``) couples
+restored accelerometer that takes the road's grade from v_u (``phasefusion.problem``) couples
 E, N and U into one group of 11: each sample's row is the group's constant row plus its own
 coefficient on v_u. The
 kernels allocate nothing per sample: every helper writes into a workspace made once per call.

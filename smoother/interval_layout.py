@@ -5,10 +5,8 @@ at an anchor's time (within ``SAME_TIME_S``) belongs to that anchor; the others 
 inside one interval, in time order, so interval j holds the contiguous samples
 first[j] … first[j] + count[j] - 1 and is crossed in count[j] + 1 steps. The steps' Δt take
 few distinct values (1 ms on the sample clock's grid, and each interval's two end gaps), so Φ(Δt),
-Q(Δt) are formed once per distinct Δt by ``StateModel.discretize`` — once per distinct Δt and
-interval where a_lf's σ is the interval's own (an outage whose road grade is bridged:
-``phasefusion.kalman_baseline.inputs.interval_lf_parameters``), and once per distinct Δt for the intervals
-over which the vehicle stands (their α: ``phasefusion.kalman_baseline.inputs.interval_alpha``).
+Q(Δt) are formed once per distinct (Δt, process model of the step's interval in the
+``ProcessSchedule``) by ``StateModel.discretize``.
 """
 
 from __future__ import annotations
@@ -17,12 +15,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from phasefusion.kalman_baseline.inputs import FilterInputs, interval_models, interval_of, standstill_model
 from phasefusion.measurements import ACCEL_H, VU
 from phasefusion.model import N_STATES, StateModel
+from phasefusion.problem import EstimationProblem
+from phasefusion.schedule import ProcessSchedule, process_schedule
 
 SAME_TIME_S = 1e-9
-STANDSTILL = -2  # unique_interval of a step over a standstill (not bridged): the standstill's model
 
 
 @dataclass(frozen=True)
@@ -31,9 +29,9 @@ class IntervalLayout:
         anchor_times: (J,) increasing; anchor_sample: (J,) the sample at each anchor, or -1.
         first, count: (J-1,) each interval's first inner sample and number of them.
         step_offset: (J-1,) where interval j's count[j] + 1 steps start in the step arrays.
-        step_u: (S,) each step's index into dt_unique_s, the distinct step lengths (s), and
-        unique_interval: (U,) the interval of the GNSS epochs whose own a_lf σ each distinct step
-        takes (``inputs.interval_of``), ``STANDSTILL`` for the standstill's α, or -1 for the model's.
+        step_dt_s: (S,) each step's Δt, s, interval after interval.
+        gnss_interval: (J-1,) the interval of the GNSS epochs (``EstimationProblem.interval_of``)
+            each anchor interval lies in: whose process noise its steps take.
     """
 
     anchor_times: np.ndarray
@@ -41,12 +39,21 @@ class IntervalLayout:
     first: np.ndarray
     count: np.ndarray
     step_offset: np.ndarray
-    step_u: np.ndarray
-    dt_unique_s: np.ndarray
-    unique_interval: np.ndarray
+    step_dt_s: np.ndarray
+    gnss_interval: np.ndarray
+
+    def distinct_steps(self, schedule: ProcessSchedule) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(step_u (S,), dt_unique_s (U,), model_u (U,)): each step's index into the distinct (Δt,
+        process model) pairs, their Δt and their ``schedule.models`` entry."""
+        if schedule.uniform:  # the common case: the Δt alone
+            dt_unique_s, step_u = np.unique(self.step_dt_s, return_inverse=True)
+            return step_u.ravel(), dt_unique_s, np.zeros(dt_unique_s.size, np.int64)
+        step_model = np.repeat(schedule.model_index[self.gnss_interval], self.count + 1)
+        unique, step_u = np.unique(np.column_stack([self.step_dt_s, step_model]), axis=0, return_inverse=True)
+        return step_u.ravel(), unique[:, 0].copy(), unique[:, 1].astype(np.int64)
 
 
-def interval_layout(inputs: FilterInputs) -> IntervalLayout:
+def interval_layout(inputs: EstimationProblem) -> IntervalLayout:
     """The anchors of a run and which samples and steps each interval holds (vectorised)."""
     gnss_t = inputs.gnss_t_rel_s
     t_acc = np.empty(0) if inputs.accel_t_rel_s is None else np.asarray(inputs.accel_t_rel_s, float)
@@ -68,18 +75,8 @@ def interval_layout(inputs: FilterInputs) -> IntervalLayout:
     start = np.concatenate([[0], np.cumsum(count)[:-1]]).astype(int)  # position in ``inner``
     first = inner[np.minimum(start, inner.size - 1)] if inner.size else np.zeros(n_intervals, int)
     dt_s = np.diff(np.sort(np.concatenate([anchors, t_acc[inner]])))  # a_j, its samples, a_j+1, …
-    own = interval_of(inputs, anchors[1:])  # the interval of GNSS epochs each anchor interval lies in
-    bridged = np.zeros(own.size, bool) if inputs.bridge_lf_sigma_mps2 is None else inputs.bridge_lf_sigma_mps2[own] > 0
-    still = inputs.standstill[own]
-    if bridged.any() or still.any():
-        step_interval = np.repeat(np.where(bridged, own, np.where(still, STANDSTILL, -1)), count + 1)
-        unique, step_u = np.unique(np.column_stack([dt_s, step_interval]), axis=0, return_inverse=True)
-        dt_unique_s, unique_interval = unique[:, 0].copy(), unique[:, 1].astype(int)
-    else:  # the common case: the Δt alone
-        dt_unique_s, step_u = np.unique(dt_s, return_inverse=True)
-        unique_interval = np.full(dt_unique_s.size, -1)
-    return IntervalLayout(anchors, anchor_sample, first, count, start + np.arange(n_intervals), step_u.ravel(),
-                          dt_unique_s, unique_interval)
+    return IntervalLayout(anchors, anchor_sample, first, count, start + np.arange(n_intervals), dt_s,
+                          inputs.interval_of(anchors[1:]))
 
 
 def state_groups(model: StateModel, grade_coupled: bool = False) -> list[list[int]]:
@@ -105,7 +102,8 @@ def state_groups(model: StateModel, grade_coupled: bool = False) -> list[list[in
 
 @dataclass(frozen=True)
 class IntervalAlgebra:
-    """The inputs of ``interval_kernels`` for one run (see there for the shapes)."""
+    """The inputs of ``interval_kernels`` for one run (see there for the shapes); step_u (S,): each
+    step's index into the distinct Φ, Q (``IntervalLayout.distinct_steps``)."""
 
     Phi: np.ndarray
     Q: np.ndarray
@@ -115,29 +113,31 @@ class IntervalAlgebra:
     z: np.ndarray
     coupling: np.ndarray
     vu_pos: np.ndarray
+    step_u: np.ndarray
     layout: IntervalLayout
 
     def kernel_arguments(self):
         lay = self.layout
         return (self.Phi, self.Q, self.H, self.rows, self.group_index, self.z, self.coupling, self.vu_pos,
-                lay.first, lay.count, lay.step_offset, lay.step_u)
+                lay.first, lay.count, lay.step_offset, self.step_u)
 
 
-def interval_algebra(model: StateModel, inputs: FilterInputs, layout: IntervalLayout) -> IntervalAlgebra:
+def interval_algebra(model: StateModel, inputs: EstimationProblem, layout: IntervalLayout) -> IntervalAlgebra:
     """Per state group: Φ, Q at every distinct Δt, the whitened accelerometer rows (eq. 15), the samples
     and their whitened grade couplings (zeros where the inputs have none)."""
     coupled = inputs.accel_grade_coupling_per_s is not None and bool(np.any(inputs.accel_grade_coupling_per_s))
     groups = state_groups(model, coupled)
     p = max(len(g) for g in groups)
-    G, U = len(groups), layout.dt_unique_s.size
+    schedule = process_schedule(model, inputs)
+    step_u, dt_unique_s, model_u = layout.distinct_steps(schedule)
+    G, U = len(groups), dt_unique_s.size
     W = np.linalg.inv(np.linalg.cholesky(model.accel_sigma_mps2**2 * np.eye(2)))
     H_w = W @ ACCEL_H  # unit noise: sequential scalar updates are exact
-    Phi_all, Q_all = model.discretize(layout.dt_unique_s) if U else (np.empty((0, 12, 12)),) * 2
-    models, still_model = interval_models(model, inputs), standstill_model(model)
-    for u in np.flatnonzero(layout.unique_interval != -1):  # bridged intervals: their own a_lf σ; standstills
-        j = layout.unique_interval[u]
-        own = models[j] if j >= 0 else still_model
-        Phi_all[u], Q_all[u] = own.discretize(float(layout.dt_unique_s[u]))
+    Phi_all, Q_all = np.empty((U, N_STATES, N_STATES)), np.empty((U, N_STATES, N_STATES))
+    for m, own in enumerate(schedule.models):
+        on = np.flatnonzero(model_u == m)
+        if on.size:
+            Phi_all[on], Q_all[on] = own.discretize(dt_unique_s[on])
     Phi = np.tile(np.eye(p), (G, U, 1, 1))  # pad states: Φ = I, Q = I, never measured
     Q = np.tile(np.eye(p), (G, U, 1, 1))
     H = np.zeros((G, H_w.shape[0], p))
@@ -158,4 +158,4 @@ def interval_algebra(model: StateModel, inputs: FilterInputs, layout: IntervalLa
     z = np.ascontiguousarray(accel @ W.T)
     coupling = np.ascontiguousarray(inputs.accel_grade_coupling_per_s @ W.T) if coupled else np.zeros_like(z)
     return IntervalAlgebra(np.ascontiguousarray(Phi), np.ascontiguousarray(Q), H, rows, group_index, z, coupling,
-                           vu_pos, layout)
+                           vu_pos, step_u, layout)

@@ -16,7 +16,7 @@ import pandas as pd
 from tqdm.auto import tqdm
 
 from phasefusion.kalman_baseline.fast import forward_filter_fast
-from phasefusion.kalman_baseline.inputs import filter_inputs
+from phasefusion.problem import estimation_problem
 from phasefusion.accel_restore import Restoration
 from phasefusion.gnss.preprocess import Preprocessed, preprocess
 from phasefusion.model import StateModel
@@ -71,7 +71,7 @@ def smooth_run(run: Run, model: StateModel | None = None, solver: str = "batch",
         raise ValueError(f"solver must be one of {SOLVERS}, not {solver!r}")
     model = run.model if model is None else model
     pre = preprocess(run) if pre is None else pre
-    inputs = filter_inputs(run, pre)
+    inputs = estimation_problem(run, pre)
     forward = forward_filter_fast(model, inputs, differences=differences, covariance="marginal")
     layout = interval_layout(inputs)
     stages = tqdm(total=4, desc="smooth", unit="stage", disable=not progress)

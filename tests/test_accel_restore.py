@@ -7,7 +7,7 @@ import pytest
 from scipy import signal
 
 from phasefusion.eval.metrics import truth_at
-from phasefusion.kalman_baseline.inputs import filter_inputs
+from phasefusion.problem import estimation_problem
 from phasefusion.accel_restore import (GRADE_COUPLING_SPEEDS_MPS, GRADE_SPACING_M, STANDARD_GRAVITY_MPS2,
                                       bridge_errors, fit_offsets, grade_coupling,
                                        pinned_velocity_error,
@@ -117,7 +117,7 @@ def test_road_grade_from_gnss_heights_follows_the_simulated_road(city):
 
 def test_restored_city_drive_leaves_a_lf_a_few_millimetres_per_second_squared(city):
     run, pre, meta, _ = city
-    inputs = filter_inputs(run, pre)
+    inputs = estimation_problem(run, pre)
     r = inputs.restoration
     np.testing.assert_allclose(r.offset_mps2, meta["accelerometer"]["bias_mps2"], atol=ATOL_OFFSET_MPS2)
     truth = truth_at(run.truth, inputs.t0_s + inputs.accel_t_rel_s)
@@ -135,7 +135,7 @@ def test_as_recorded_option_leaves_the_samples_alone(city, tmp_path):
     run, pre, _, _ = city
     import dataclasses
     plain = dataclasses.replace(run, preprocessing={**run.preprocessing, "accelerometer": "as-recorded"})
-    inputs = filter_inputs(plain, pre)
+    inputs = estimation_problem(plain, pre)
     assert inputs.restoration is None
     np.testing.assert_array_equal(inputs.accel_xy_mps2[:, 0], run.accel.ax_mps2)
 
@@ -167,7 +167,7 @@ def test_a_run_too_short_to_restore_says_so_and_how_to_go_on(tmp_path_factory):
     result, _, _ = simulated(tmp_path_factory, "static", 3, duration_s=3.0)
     run = load_run(result.run_toml)
     with pytest.raises(PhasefusionError, match=r"run\.toml.*over 2\.95 s.*need 20 over 4 s.*as-recorded"):
-        filter_inputs(run, preprocess(run))
+        estimation_problem(run, preprocess(run))
 
 
 def _sensed(inputs, truth):
@@ -211,7 +211,7 @@ def test_a_dropout_in_the_accelerometer_gets_its_own_constant(city):
     t = run.accel.gps_time_s - pre.t0_s
     keep = ~((t > 40.0) & (t < 41.0))  # a second of samples lost
     accel = dataclasses.replace(run.accel, **{f: getattr(run.accel, f)[keep] for f in ("gps_time_s", "ax_mps2", "ay_mps2")})
-    inputs = filter_inputs(dataclasses.replace(run, accel=accel), pre)
+    inputs = estimation_problem(dataclasses.replace(run, accel=accel), pre)
     assert inputs.restoration.dropouts == 1
     assert _low_frequency_error(inputs, run) < MAX_RESIDUAL_MPS2
 
@@ -219,8 +219,8 @@ def test_a_dropout_in_the_accelerometer_gets_its_own_constant(city):
 def test_a_datasheet_corner_five_percent_off_shows_in_the_fit_residual(city):
     import dataclasses
     run, pre, _, _ = city
-    right = filter_inputs(run, pre).restoration.residual_rms_m
-    wrong = filter_inputs(dataclasses.replace(run, accel_highpass_hz=1.05 * CORNER_HZ), pre).restoration.residual_rms_m
+    right = estimation_problem(run, pre).restoration.residual_rms_m
+    wrong = estimation_problem(dataclasses.replace(run, accel_highpass_hz=1.05 * CORNER_HZ), pre).restoration.residual_rms_m
     assert wrong > MIN_CORNER_RESIDUAL_RATIO * right
 
 
@@ -312,7 +312,7 @@ def test_the_outage_bridge_knows_how_wrong_its_grade_is(tmp_path_factory):
     result, meta, folder = simulated(tmp_path_factory, "outage", 43, duration_s=60.0)
     run = load_run(result.run_toml)
     pre = preprocess(run)
-    inputs = filter_inputs(run, pre)
+    inputs = estimation_problem(run, pre)
     (bridge,) = inputs.restoration.bridges
     epochs = pre.epochs[pre.epochs.fixed]
     t = inputs.accel_t_rel_s

@@ -9,14 +9,14 @@ import pytest
 from scipy import stats
 
 from phasefusion.kalman_baseline.fast import forward_filter_fast
-from phasefusion.kalman_baseline.inputs import filter_inputs
+from phasefusion.problem import estimation_problem
 from phasefusion.kalman_baseline.solve import filter_run
 from phasefusion.gnss.preprocess import PreprocessOptions, preprocess
 from phasefusion.run import load_run
+from phasefusion.rules import COVERAGE_BAND  # k = 2: 95 ± 2 %
 from phasefusion.sim.simulate import SimulationOptions, simulate
 
 N_SEEDS = 20
-COVERAGE_BAND = (0.93, 0.97)  # k = 2: 95 ± 2 %
 SAMPLE_EVERY = 500  # NEES at every 0.5 s of each run (nearly independent across runs)
 COLUMNS = ["e_m", "n_m", "u_m", "ve_mps", "vn_mps", "vu_mps", "speed_kmh"]
 
@@ -34,7 +34,7 @@ def _one_run(seed, folder):
     expected = np.column_stack([np.interp(solution.gps_time_s, t, truth[c]) for c in COLUMNS])
     error = solution[COLUMNS].to_numpy() - expected
     sd = solution[[f"sd_{c}" for c in COLUMNS]].to_numpy()
-    P = forward_filter_fast(run.model, filter_inputs(run, pre)).P  # full covariances for the NEES
+    P = forward_filter_fast(run.model, estimation_problem(run, pre)).P  # full covariances for the NEES
     nees = []
     for block in (slice(0, 3), slice(3, 6)):
         e = error[:, block]

@@ -9,7 +9,8 @@ import pytest
 from phasefusion.kalman_baseline.fast import _propagate, filter_parameters, forward_filter_checkpointed
 from phasefusion.kalman_baseline.fast_rts import marginal_covariance, rts_backward, rts_smooth_fast
 from phasefusion.kalman_baseline.filter import FilterResult, forward_filter
-from phasefusion.kalman_baseline.inputs import FilterInputs, filter_inputs, interval_lf_parameters, interval_of
+from phasefusion.problem import EstimationProblem, estimation_problem
+from phasefusion.schedule import process_schedule
 from phasefusion.kalman_baseline.rts import rts_smooth
 from phasefusion.gnss.preprocess import preprocess
 from phasefusion.run import load_run
@@ -43,14 +44,14 @@ STANDSTILL_SD_RATIO = 0.3  # v_u's σ at a standstill with a thousandth of the �
 def clean_inputs(paper_clean):
     result, meta, folder = paper_clean
     run = load_run(result.run_toml)
-    return run.model, filter_inputs(run, preprocess(run))
+    return run.model, estimation_problem(run, preprocess(run))
 
 
-def _bridged(inputs: FilterInputs, gap_s, sigma_mps2, rate_per_s=None):
+def _bridged(inputs: EstimationProblem, gap_s, sigma_mps2, rate_per_s=None):
     """The inputs with the interval of GNSS epochs across gap_s bridged: a_lf's own (σ_b, B_b) there."""
     sigma, rate = np.zeros(len(inputs.gnss) + 1), np.zeros(len(inputs.gnss) + 1)
-    sigma[interval_of(inputs, gap_s[1])] = sigma_mps2
-    rate[interval_of(inputs, gap_s[1])] = BRIDGE_LF_RATE_PER_S if rate_per_s is None else rate_per_s
+    sigma[inputs.interval_of(gap_s[1])] = sigma_mps2
+    rate[inputs.interval_of(gap_s[1])] = BRIDGE_LF_RATE_PER_S if rate_per_s is None else rate_per_s
     return dataclasses.replace(inputs, bridge_lf_sigma_mps2=sigma, bridge_lf_rate_per_s=rate)
 
 
@@ -163,8 +164,9 @@ def test_a_bridged_interval_takes_the_bridges_own_gauss_markov(clean_inputs):
     model, inputs = clean_inputs
     gap_s = (15.0, 21.0)
     window = _bridged(inputs.window(12.0, 24.0, gap_s), gap_s, BRIDGE_LF_SIGMA_MPS2, BRIDGE_LF_RATE_PER_S)
-    j = interval_of(window, gap_s[1])
-    sigma, rate = interval_lf_parameters(model, window)
+    j = window.interval_of(gap_s[1])
+    schedule = process_schedule(model, window)
+    sigma, rate = schedule.lf_sigma_mps2, schedule.lf_rate_per_s
     assert rate[j] == BRIDGE_LF_RATE_PER_S
     np.testing.assert_allclose(sigma[j] ** 2, model.lf_sigma_mps2**2 + BRIDGE_LF_SIGMA_MPS2**2, rtol=1e-14)
     np.testing.assert_array_equal(np.delete(sigma, j), model.lf_sigma_mps2)  # the grade is known elsewhere
@@ -200,5 +202,5 @@ def test_compiled_rts_through_a_standstill_equals_the_plain_one(clean_inputs):
     # and the standstill's α took: v_u's smoothed σ there is a fraction of the single α's
     _, _, P_single = rts_smooth_fast(model.replace(standstill_rw_ratio=(1.0,) * 3, standstill_lf_ratio=1.0), window,
                                      covariance="full")
-    still = window.standstill[interval_of(window, forward.t_rel_s)]
+    still = window.standstill[window.interval_of(forward.t_rel_s)]
     assert np.median(np.sqrt(P_s[still, 5, 5] / P_single[still, 5, 5])) < STANDSTILL_SD_RATIO

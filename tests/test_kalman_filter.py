@@ -7,7 +7,7 @@ import pytest
 
 from phasefusion.kalman_baseline.fast import forward_filter_fast
 from phasefusion.kalman_baseline.filter import forward_filter
-from phasefusion.kalman_baseline.inputs import FilterInputs, course_theta_rad, filter_inputs
+from phasefusion.problem import EstimationProblem, course_theta_rad, estimation_problem
 from phasefusion.kalman_baseline.rts import rts_smooth
 from phasefusion.kalman_baseline.solve import filter_run
 from phasefusion import cli
@@ -35,7 +35,7 @@ def short_drive(tmp_path_factory):
     result, meta, folder = simulated(tmp_path_factory, "paper", 41, duration_s=30.0)
     run = load_run(result.run_toml)
     pre = preprocess(run)
-    return run, pre, filter_inputs(run, pre), folder
+    return run, pre, estimation_problem(run, pre), folder
 
 
 def _truth_at(folder, t0_s, t_rel_s):
@@ -114,8 +114,8 @@ def _dense_correction(A, b, x):
     return delta * D, (D[:, None] * (R_inv @ R_inv.T)) * D[None, :]  # (AᵀA)⁻¹ = D R⁻¹R⁻ᵀ D
 
 
-def _decimated(inputs: FilterInputs, factor: int):
-    return FilterInputs(inputs.t0_s, inputs.accel_t_rel_s[::factor], inputs.accel_enu_mps2[::factor],
+def _decimated(inputs: EstimationProblem, factor: int):
+    return EstimationProblem(inputs.t0_s, inputs.accel_t_rel_s[::factor], inputs.accel_enu_mps2[::factor],
                         inputs.theta_rad[::factor], inputs.gnss[::4], inputs.gnss_interval_s * 4,
                         accel_grade_coupling_per_s=_rows(inputs.accel_grade_coupling_per_s, slice(None, None, factor)))
 
@@ -135,9 +135,7 @@ def test_rts_equals_the_dense_solve(short_drive, start_s, stop_s, factor):
     assert len(window.gnss) >= 2
     result = forward_filter(run.model, window, keep_steps=True)
     xs, Ps = rts_smooth(result, every_step=True)
-    from phasefusion.kalman_baseline.filter import initial_state
-
-    x0, P0 = initial_state(run.model, window, result.steps[0]["t"])
+    x0, P0 = window.initial_state(run.model, result.steps[0]["t"])
     A, b = _dense_system(result, x0, P0)
     delta, cov = _dense_correction(A, b, xs.reshape(-1))
     delta = delta.reshape(-1, N_STATES)
@@ -158,11 +156,9 @@ def test_log_likelihood_is_the_measurements_joint_density(short_drive, start_s, 
     run, pre, inputs, folder = short_drive
     window = inputs.window(start_s, stop_s)
     if not accelerometer:
-        window = FilterInputs(window.t0_s, None, None, None, window.gnss, window.gnss_interval_s)
+        window = EstimationProblem(window.t0_s, None, None, None, window.gnss, window.gnss_interval_s)
     result = forward_filter(run.model, window, differences, keep_steps=True)
-    from phasefusion.kalman_baseline.filter import initial_state
-
-    x0, P0 = initial_state(run.model, window, result.steps[0]["t"])
+    x0, P0 = window.initial_state(run.model, result.steps[0]["t"])
     assert abs(result.neg2_log_likelihood - _joint_density(result, x0, P0)) < ATOL_LIKELIHOOD
 
 
@@ -251,7 +247,7 @@ def test_outage_coasts_on_the_accelerometers_honestly(tmp_path_factory):
     result, meta, folder = simulated(tmp_path_factory, "outage", 43, duration_s=60.0)
     run = load_run(result.run_toml)
     pre = preprocess(run)
-    inputs = filter_inputs(run, pre)
+    inputs = estimation_problem(run, pre)
     out = forward_filter_fast(run.model, inputs)
     full = meta["rover_blocked"][0]
     clock = meta["clocks"]["rover"]["bias_s"]
@@ -305,7 +301,7 @@ def test_the_smoother_is_honest_through_an_outage_whose_grade_is_bridged(tmp_pat
     run = load_run(result.run_toml)
     pre = preprocess(run)
     model = identify_run(run, pre).apply(run.model)
-    inputs = filter_inputs(run, pre)
+    inputs = estimation_problem(run, pre)
     (bridge,) = inputs.restoration.bridges
     t = inputs.accel_t_rel_s
     inside = (t > bridge.t_begin_s) & (t < bridge.t_end_s)

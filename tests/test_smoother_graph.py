@@ -44,10 +44,10 @@ def test_chain_marginals_equal_gtsam_marginals(real_run_dir):
     """On a GNSS-only run (30 s steps: well conditioned, where GTSAM's Cholesky-based Marginals works)."""
     from phasefusion.gnss.preprocess import preprocess
     from phasefusion.run import load_run
-    from phasefusion.kalman_baseline.inputs import filter_inputs
+    from phasefusion.problem import estimation_problem
 
     run = load_run(real_run_dir / "run.toml")
-    inputs = filter_inputs(run, preprocess(run))
+    inputs = estimation_problem(run, preprocess(run))
     forward = forward_filter(run.model, inputs, keep_steps=True)
     xs, _ = rts_smooth(forward, every_step=True)
     built = build_event_graph(run.model, inputs, initial_states=xs)

@@ -94,7 +94,8 @@ def test_reference_recovery_equals_the_plain_graph(plain):
     built, values, _ = _interval(plain, "gtsam")
     x_anchor, P_anchor, cross = anchor_solution(built, values)
     checked = 0
-    for j, (bayes_net, keys, times, _) in enumerate(built.intervals):
+    for j, interval in enumerate(built.intervals):
+        bayes_net, keys, times = interval.bayes_net, interval.keys, interval.times_rel_s
         if not keys:
             continue
         C = np.block([[P_anchor[j], cross[j]], [cross[j].T, P_anchor[j + 1]]])

@@ -8,7 +8,7 @@ import pandas as pd
 import pytest
 
 from phasefusion.kalman_baseline.filter import forward_filter
-from phasefusion.kalman_baseline.inputs import filter_inputs
+from phasefusion.problem import estimation_problem
 from phasefusion.kalman_baseline.rts import rts_smooth
 from phasefusion.kalman_baseline.solve import filter_run
 from phasefusion import cli
@@ -59,7 +59,7 @@ def test_gnss_only_run_equals_the_rts_pass_at_every_epoch(short_drive):  # noqa:
     run, pre, inputs, folder = short_drive
     gnss_only = dataclasses.replace(run, accel=None)
     smoothed = smooth_run(gnss_only, pre=pre).solution
-    forward = forward_filter(run.model, filter_inputs(gnss_only, pre), keep_steps=True)
+    forward = forward_filter(run.model, estimation_problem(gnss_only, pre), keep_steps=True)
     xs, Ps = rts_smooth(forward)
     assert len(smoothed) == len(inputs.gnss) == xs.shape[0] > 500
     np.testing.assert_array_equal(smoothed.gps_time_s.to_numpy(), pre.t0_s + forward.t_rel_s)

@@ -8,7 +8,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from phasefusion.kalman_baseline.inputs import FilterInputs, GnssEpoch, interval_alpha, interval_lf_parameters, interval_models
+from phasefusion.problem import EstimationProblem, GnssEpoch
+from phasefusion.schedule import Regime, process_schedule
 from phasefusion.model import StateModel
 from phasefusion.standstill import STANDSTILL_MARGIN_S, standstill_epochs
 from phasefusion.tuning import MIN_DRIVING_S, driving_acceleration, gnss_acceleration
@@ -61,7 +62,7 @@ def test_vertical_motion_alone_is_not_a_standstill():
 def _inputs(t, baseline):
     epochs = tuple(GnssEpoch(float(tk), np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0), b, np.full(3, np.nan))
                    for tk, b in zip(t, baseline))
-    return FilterInputs(0.0, None, None, None, epochs, 1.0 / RATE_HZ)
+    return EstimationProblem(0.0, None, None, None, epochs, 1.0 / RATE_HZ)
 
 
 def test_only_intervals_between_two_standing_epochs_take_the_standstill_alpha():
@@ -73,15 +74,18 @@ def test_only_intervals_between_two_standing_epochs_take_the_standstill_alpha():
     assert not still[0] and not still[-1]  # before the first epoch and after the last: not known
     np.testing.assert_array_equal(still[1:-1], epochs[:-1] & epochs[1:])
     model = StateModel(accel_rw_psd_m2ps5=(0.4, 0.5, 0.02), standstill_rw_ratio=(1e-3, 1e-2, 1e-4))
-    alpha = interval_alpha(model, inputs)
+    schedule = process_schedule(model, inputs)
+    alpha = schedule.alpha_m2ps5
     np.testing.assert_allclose(alpha[still], [[4e-4, 5e-3, 2e-6]] * int(still.sum()), rtol=1e-15)
     np.testing.assert_array_equal(alpha[~still], [[0.4, 0.5, 0.02]] * int((~still).sum()))
-    models = interval_models(model, inputs)
+    np.testing.assert_array_equal(schedule.regime == Regime.STANDSTILL, still)
+    models = [schedule.model_of(j) for j in range(still.size)]
     assert {id(m) for m, s in zip(models, still) if s} != {id(model)}
     assert all(m is model for m, s in zip(models, still) if not s)
     # a ratio of one is the paper's single α: no interval has a model of its own
     single = model.replace(standstill_rw_ratio=(1.0, 1.0, 1.0))
-    assert all(m is single for m in interval_models(single, inputs))
+    single_schedule = process_schedule(single, inputs)
+    assert single_schedule.uniform and single_schedule.models == (single,) and single_schedule.models[0] is single
 
 
 def _preprocessed(t, baseline):
@@ -116,7 +120,8 @@ def test_a_standstill_takes_its_own_a_lf_sigma_bridges_on_top():
     inputs = _inputs(t, baseline)
     still = inputs.standstill
     model = StateModel(lf_sigma_mps2=0.01, lf_rate_per_s=0.1, standstill_lf_ratio=0.3)
-    sigma, rate = interval_lf_parameters(model, inputs)
+    schedule = process_schedule(model, inputs)
+    sigma, rate = schedule.lf_sigma_mps2, schedule.lf_rate_per_s
     np.testing.assert_allclose(sigma[still], 0.003, rtol=1e-15)
     np.testing.assert_array_equal(sigma[~still], 0.01)
     np.testing.assert_array_equal(rate, 0.1)
@@ -124,8 +129,10 @@ def test_a_standstill_takes_its_own_a_lf_sigma_bridges_on_top():
     bridge[[5, 400]] = 0.004  # one interval standing, one driving: the bridge's error adds to either
     assert still[5] and not still[400]
     bridged = dataclasses.replace(inputs, bridge_lf_sigma_mps2=bridge, bridge_lf_rate_per_s=np.where(bridge > 0, 0.7, 0.0))
-    sigma, rate = interval_lf_parameters(model, bridged)
+    schedule = process_schedule(model, bridged)
+    sigma, rate = schedule.lf_sigma_mps2, schedule.lf_rate_per_s
     np.testing.assert_allclose(sigma[[5, 400]], [0.005, np.hypot(0.01, 0.004)], rtol=1e-15)
-    models = interval_models(model, bridged)
-    assert models[5].lf_sigma_mps2 == sigma[5] and models[5].lf_rate_per_s == 0.7
-    assert models[6].lf_sigma_mps2 == 0.003 and models[6].accel_rw_psd_m2ps5 == model.accel_rw_psd_m2ps5
+    assert schedule.regime[5] == Regime.STANDSTILL | Regime.BRIDGE and schedule.regime[400] == Regime.BRIDGE
+    assert schedule.model_of(5).lf_sigma_mps2 == sigma[5] and schedule.model_of(5).lf_rate_per_s == 0.7
+    assert schedule.model_of(6).lf_sigma_mps2 == 0.003
+    assert schedule.model_of(6).accel_rw_psd_m2ps5 == model.accel_rw_psd_m2ps5

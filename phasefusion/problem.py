@@ -1,24 +1,15 @@
-"""What the filter consumes: the rotated accelerometer samples and the fixed GNSS epochs of one run.
+"""The estimation problem of one run: what the filter and the smoothers both consume, built once.
 
-θ in eq. (1), the angle from East to the accelerometer's x axis, is the vehicle's course over
-ground (from the epoch-wise fixed GNSS baselines, differentiated by a quadratic Savitzky-Golay
-filter over ``COURSE_SMOOTHING_S``: an eighth of the noise of central differences at 20 Hz; at
-2 m/s² a 0.2° error in θ is 0.007 m/s² across track, as much as a restored accelerometer's whole
-low-frequency error) plus the mounting yaw; below
-``min_speed_mps`` (1 m/s by default: at 2 cm/s velocity noise the course is then good to 1°) the
-course is undefined and the last good one is held (before the first, the first is used). A run
-file's constant ``theta_deg`` replaces all of this.
+An ``EstimationProblem`` holds the accelerometer samples (restored, rotated into E/N by θ, eq. 1),
+the fixed GNSS epochs (eq. 4), the grade's coupling of each sample to v_u, the bridges of the
+road's grade across outages, the initial state and the order of events. Its process noise per
+interval of the GNSS epochs is ``phasefusion.schedule.ProcessSchedule``.
 
-An accelerometer whose run file declares its AC coupling (``highpass_hz``) has its low frequencies
-restored first (``phasefusion.accel_restore``), unless [preprocessing] accelerometer = "as-recorded".
-A restored sample then senses the road's grade through the state where the vehicle moves (blended
-in between the two ``GRADE_COUPLING_SPEEDS_MPS``) and the grade is not bridged: its forward axis
-(θ - mounting yaw) takes the coefficient ``accel_restore.grade_coupling`` gives on v_u, the speed
-that of the course's smoothed GNSS velocity. In an outage v_u has no GNSS to hold it (over 8 s its
-random walk reaches metres per second), so there the bridge's grade and its noise stay.
-(The road's grade was once taken from one RTS pass's heights instead of the epoch-wise baselines:
-with the 40 m window along the road that gained 0.007 of smoothed speed coverage on `city` seed 2
-for an extra RTS pass per estimator call, and was dropped.)
+θ, the angle from East to the accelerometer's x axis, is the course over ground (the epoch-wise
+fixed baselines differentiated by a quadratic Savitzky-Golay filter over ``COURSE_SMOOTHING_S``)
+plus the mounting yaw, held below ``min_speed_mps``; a run file's ``theta_deg`` replaces it. A
+restored sample senses the road's grade through v_u where the vehicle moves and the grade is not
+bridged (``accel_restore.grade_coupling``): in an outage v_u has no GNSS to hold it.
 """
 
 from __future__ import annotations
@@ -28,17 +19,19 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from phasefusion.accel_restore import (
+from .accel_restore import (
     GRADE_COUPLING_SPEEDS_MPS, Restoration, RestorationError, grade_coupling, restore, smoothed_velocity_enu_mps,
 )
-from phasefusion.errors import PhasefusionError
-from phasefusion.gnss.preprocess import Preprocessed, run_options
-from phasefusion.measurements import accelerometer_h, rotate_accelerometer
-from phasefusion.model import StateModel
-from phasefusion.run import Run
-from phasefusion.standstill import standstill_epochs
+from .errors import PhasefusionError
+from .gnss.preprocess import Preprocessed, run_options
+from .measurements import accelerometer_h, rotate_accelerometer
+from .model import N_STATES, POS, VEL, StateModel
+from .run import Run
+from .standstill import standstill_epochs
 
-MIN_SPEED_MPS = 1.0
+MIN_SPEED_MPS = 1.0  # below it the course is undefined: at 2 cm/s of velocity noise it is good to 1° above
+MAX_SPEED_MPS = 70.0  # bound of the vehicle's speed, for the prior before the first GNSS epoch
+ACCEL, GNSS = 0, 1  # the kinds of event
 COURSE_SMOOTHING_S = 0.5  # zero-phase, so no lag in turns
 
 
@@ -63,7 +56,7 @@ class GnssEpoch:
 
 
 @dataclass(frozen=True)
-class FilterInputs:
+class EstimationProblem:
     """Attributes:
         t0_s: whole GPS second the relative times count from.
         accel_t_rel_s: (n,) accelerometer sample times, or None for a GNSS-only run.
@@ -100,7 +93,7 @@ class FilterInputs:
         times.setflags(write=False)
         return times
 
-    def window(self, start_s: float, stop_s: float, outage_s: tuple[float, float] | None = None) -> "FilterInputs":
+    def window(self, start_s: float, stop_s: float, outage_s: tuple[float, float] | None = None) -> "EstimationProblem":
         """The accelerometer samples and GNSS epochs in [start_s, stop_s) (relative times), without
         the epochs in [outage_s[0], outage_s[1]) when given (an outage made up): a short problem.
 
@@ -115,13 +108,13 @@ class FilterInputs:
         gnss = tuple(g for g in self.gnss if inside(g.t_rel_s, (start_s, stop_s))
                      and not (outage_s is not None and inside(g.t_rel_s, outage_s)))
         if self.accel_t_rel_s is None:
-            return FilterInputs(self.t0_s, None, None, None, gnss, self.gnss_interval_s)
+            return EstimationProblem(self.t0_s, None, None, None, gnss, self.gnss_interval_s)
         keep = inside(self.accel_t_rel_s, (start_s, stop_s))
 
         def cut(array):
             return None if array is None else array[keep]
 
-        return FilterInputs(self.t0_s, self.accel_t_rel_s[keep], self.accel_enu_mps2[keep], cut(self.theta_rad),
+        return EstimationProblem(self.t0_s, self.accel_t_rel_s[keep], self.accel_enu_mps2[keep], cut(self.theta_rad),
                             gnss, self.gnss_interval_s, cut(self.accel_xy_mps2),
                             accel_grade_coupling_per_s=cut(self.accel_grade_coupling_per_s))
 
@@ -136,6 +129,36 @@ class FilterInputs:
         still[1:-1] = epochs[:-1] & epochs[1:]
         still.setflags(write=False)
         return still
+
+    def interval_of(self, t_rel_s) -> np.ndarray:
+        """The interval of the GNSS epochs a propagation ending at t_rel_s crosses: j for t in
+        (t_{j-1}, t_j], 0 up to the first epoch, g (the number of epochs) after the last."""
+        return np.searchsorted(self.gnss_t_rel_s, t_rel_s, side="left")
+
+    def events(self) -> list[tuple[float, int, int]]:
+        """(time, kind, index) of every measurement, sorted by time, then kind (``ACCEL`` before
+        ``GNSS`` at one time), then index: the order every estimator processes them in."""
+        events = [(g.t_rel_s, GNSS, j) for j, g in enumerate(self.gnss)]
+        if self.accel_t_rel_s is not None:
+            events += [(t, ACCEL, i) for i, t in enumerate(self.accel_t_rel_s)]
+        events.sort()
+        return events
+
+    def initial_state(self, model: StateModel, t_start: float) -> tuple[np.ndarray, np.ndarray]:
+        """Prior (x0 (12,), P0 (12, 12)) at t_start: the first fixed epoch's baseline and velocity, the
+        model's σ; where that epoch comes after t_start, the position σ grows by ``MAX_SPEED_MPS``
+        times the gap (nothing is known of the motion before it). Both estimators start from it."""
+        first = self.gnss[0]
+        x0 = np.zeros(N_STATES)
+        P0 = model.P0()
+        x0[POS] = first.fixed_baseline_enu_m
+        gap = max(first.t_rel_s - t_start, 0.0)
+        P0[POS, POS] = (model.init_sigma_pos_m + MAX_SPEED_MPS * gap) ** 2 * np.eye(3)
+        if np.all(np.isfinite(first.velocity_enu_mps)):
+            x0[VEL] = first.velocity_enu_mps
+        else:
+            P0[VEL, VEL] = MAX_SPEED_MPS**2 * np.eye(3)
+        return x0, P0
 
     def accel_h(self, index: int) -> np.ndarray:
         """(2, 12) H of accelerometer sample ``index``, its grade coupling on v_u included."""
@@ -152,71 +175,6 @@ class FilterInputs:
         if coupling is not None and (self.accel_enu_mps2 is None or np.shape(coupling) != np.shape(self.accel_enu_mps2)):
             raise ValueError(f"accel_grade_coupling_per_s must be one row per accelerometer sample "
                              f"({np.shape(self.accel_enu_mps2)}), not {np.shape(coupling)}")
-
-
-def interval_of(inputs: FilterInputs, t_rel_s) -> np.ndarray:
-    """The interval of the GNSS epochs a propagation ending at t_rel_s crosses: j for t in
-    (t_{j-1}, t_j], 0 up to the first epoch, g (the number of epochs) after the last."""
-    return np.searchsorted(inputs.gnss_t_rel_s, t_rel_s, side="left")
-
-
-def interval_lf_parameters(model: StateModel, inputs: FilterInputs) -> tuple[np.ndarray, np.ndarray]:
-    """(σ, B) of the low-frequency acceleration over each interval of the GNSS epochs, (g + 1,) each.
-
-    The model's σ_lf and B where the road's grade is measured (σ_lf · ``standstill_lf_ratio`` over
-    a standstill's intervals). Over a bridged interval the restored
-    force is off by the bridge's error as well, a Gauss-Markov process of its own (rate B_b, σ_b:
-    ``accel_restore.Bridge``, sized on the run's own road): a_lf then takes B_b and
-    σ² = σ_lf² + σ_b² (eq. 16), relaxing from its variance entering the gap (B_b is the faster on
-    the drives measured: a bridge's error swings within a fifth of its length). The grade's error
-    lies along the track, but a_lf_e and a_lf_n are separate states (and state groups of the
-    smoother's compiled elimination), so both take σ_b: conservative across the track. Φ and Q stay
-    constant within each interval, as every estimator's compiled structure needs.
-    """
-    g = len(inputs.gnss)
-    sigma = np.full(g + 1, model.lf_sigma_mps2)
-    if model.standstill_lf_ratio != 1.0:
-        sigma[inputs.standstill] *= model.standstill_lf_ratio
-    rate = np.full(g + 1, model.lf_rate_per_s)
-    if inputs.bridge_lf_sigma_mps2 is None:
-        return sigma, rate
-    bridged = inputs.bridge_lf_sigma_mps2 > 0
-    sigma[bridged] = np.hypot(sigma[bridged], inputs.bridge_lf_sigma_mps2[bridged])
-    rate[bridged] = inputs.bridge_lf_rate_per_s[bridged]
-    return sigma, rate
-
-
-def interval_alpha(model: StateModel, inputs: FilterInputs) -> np.ndarray:
-    """(g + 1, 3) α per axis over each interval of the GNSS epochs: ``model.standstill_alpha_m2ps5``
-    where the vehicle stands throughout (``FilterInputs.standstill``), the model's α elsewhere."""
-    return np.where(inputs.standstill[:, None], model.standstill_alpha_m2ps5, model.accel_rw_psd_m2ps5)
-
-
-def interval_models(model: StateModel, inputs: FilterInputs) -> list:
-    """(g + 1,) the model of each interval of the GNSS epochs (``interval_lf_parameters``,
-    ``interval_alpha``); shared objects, so ``StateModel.discretize``'s cache holds one entry per
-    distinct (σ, B, α)."""
-    distinct = {}
-    sigma, rate = interval_lf_parameters(model, inputs)
-    still_model = standstill_model(model)
-    standing = inputs.standstill & (still_model is not model)
-
-    def own(s, b, still):
-        base = still_model if still else model
-        if (s, b) == (base.lf_sigma_mps2, base.lf_rate_per_s):
-            return base
-        return base.replace(lf_sigma_mps2=float(s), lf_rate_per_s=float(b))
-
-    return [distinct.setdefault((s, b, still), own(s, b, still)) for s, b, still in zip(sigma, rate, standing)]
-
-
-def standstill_model(model: StateModel) -> StateModel:
-    """The model of an interval over which the vehicle stands: α is ``model.standstill_alpha_m2ps5``
-    and σ_lf ``model.lf_sigma_mps2 · standstill_lf_ratio``."""
-    if model.standstill_rw_ratio == (1.0, 1.0, 1.0) and model.standstill_lf_ratio == 1.0:
-        return model
-    return model.replace(accel_rw_psd_m2ps5=model.standstill_alpha_m2ps5, standstill_rw_ratio=(1.0, 1.0, 1.0),
-                         lf_sigma_mps2=model.lf_sigma_mps2 * model.standstill_lf_ratio, standstill_lf_ratio=1.0)
 
 
 def bridges_by_interval(gnss_t_rel_s: np.ndarray, bridges) -> tuple[np.ndarray, np.ndarray]:
@@ -249,7 +207,7 @@ def course_theta_rad(epoch_t_rel_s, velocity_enu_mps, t_rel_s, mounting_yaw_rad,
     return np.interp(t_rel_s, epoch_t_rel_s, np.unwrap(course)) + mounting_yaw_rad
 
 
-def filter_inputs(run: Run, pre: Preprocessed, min_speed_mps: float = MIN_SPEED_MPS) -> FilterInputs:
+def estimation_problem(run: Run, pre: Preprocessed, min_speed_mps: float = MIN_SPEED_MPS) -> EstimationProblem:
     """Collect a run's accelerometer samples (restored, rotated) and fixed GNSS epochs for the estimators.
 
     They depend on the whole run (the restoration's offsets, like the ambiguities, the ionosphere fit
@@ -305,7 +263,7 @@ def filter_inputs(run: Run, pre: Preprocessed, min_speed_mps: float = MIN_SPEED_
     bridge_sigma = bridge_rate = None
     if restored is not None:
         bridge_sigma, bridge_rate = bridges_by_interval(np.array([e.t_rel_s for e in gnss]), restored.bridges)
-    return FilterInputs(pre.t0_s, accel_t, accel_enu, theta, tuple(gnss), float(pre.facts["interval_s"]),
+    return EstimationProblem(pre.t0_s, accel_t, accel_enu, theta, tuple(gnss), float(pre.facts["interval_s"]),
                         accel_xy, restored, bridge_sigma, bridge_rate, coupling)
 
 
