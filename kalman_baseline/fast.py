@@ -31,8 +31,8 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from phasefusion.measurements import phase_variance_scale
-from phasefusion.model import StateModel
+from phasefusion.measurements import MIN_SIN_ELEVATION, VU, accelerometer_r, phase_variance_scale
+from phasefusion.model import ACC, ACC_LF, CLOCK, N_STATES, POS, VEL, StateModel
 
 from phasefusion.problem import EstimationProblem
 from phasefusion.rules import gap_threshold_s
@@ -44,35 +44,42 @@ CHUNK_SAMPLES = 4096  # longest piece between two checkpoints: the RTS pass's bu
 LOG_2PI = float(np.log(2.0 * np.pi))
 
 
+# The state layout as the kernels index it (phasefusion.model): compile-time constants for numba.
+_N = N_STATES
+_R0, _V0, _A0, _LF0, _TAU = POS.start, VEL.start, ACC.start, ACC_LF.start, CLOCK
+_AE, _AN, _LFE, _LFN, _VU = ACC.start, ACC.start + 1, ACC_LF.start, ACC_LF.start + 1, VU
+
+
 @njit(cache=True)
 def _propagate(x, P, dt, alpha, B, sigma_lf, q_tau):
-    """x ← Φx, P ← ΦPΦᵀ + Q in place, for the 12-state model (eq. 9-16)."""
+    """x ← Φx, P ← ΦPΦᵀ + Q in place, for the 12-state model (eq. 9-16): ``StateModel.discretize``'s
+    Φ(Δt), Q(Δt) with α (3,), a_lf's rate B and σ_lf, the clock's PSD q_τ."""
     half = 0.5 * dt * dt
     decay = np.exp(-B * dt)
     for i in range(3):  # x: eq. (11)
-        x[i] += dt * x[3 + i] + half * x[6 + i]
-        x[3 + i] += dt * x[6 + i]
-    x[9] *= decay
-    x[10] *= decay
+        x[_R0 + i] += dt * x[_V0 + i] + half * x[_A0 + i]
+        x[_V0 + i] += dt * x[_A0 + i]
+    x[_LFE] *= decay
+    x[_LFN] *= decay
     for side in range(2):  # rows (T = Φ P), then columns (T Φᵀ)
         for i in range(3):
-            r, v, a = i, 3 + i, 6 + i
-            for j in range(12):
+            r, v, a = _R0 + i, _V0 + i, _A0 + i
+            for j in range(_N):
                 if side == 0:
                     P[r, j] += dt * P[v, j] + half * P[a, j]
                     P[v, j] += dt * P[a, j]
                 else:
                     P[j, r] += dt * P[j, v] + half * P[j, a]
                     P[j, v] += dt * P[j, a]
-        for j in range(12):
+        for j in range(_N):
             if side == 0:
-                P[9, j] *= decay
-                P[10, j] *= decay
+                P[_LFE, j] *= decay
+                P[_LFN, j] *= decay
             else:
-                P[j, 9] *= decay
-                P[j, 10] *= decay
+                P[j, _LFE] *= decay
+                P[j, _LFN] *= decay
     for i in range(3):  # + Q, the closed form
-        r, v, a = i, 3 + i, 6 + i
+        r, v, a = _R0 + i, _V0 + i, _A0 + i
         al = alpha[i]
         P[r, r] += al * dt**5 / 20.0
         P[r, v] += al * dt**4 / 8.0
@@ -84,41 +91,42 @@ def _propagate(x, P, dt, alpha, B, sigma_lf, q_tau):
         P[a, v] += al * dt**2 / 2.0
         P[a, a] += al * dt
     q_lf = -sigma_lf * sigma_lf * np.expm1(-2.0 * B * dt)
-    P[9, 9] += q_lf
-    P[10, 10] += q_lf
-    P[11, 11] += q_tau * dt
+    P[_LFE, _LFE] += q_lf
+    P[_LFN, _LFN] += q_lf
+    P[_TAU, _TAU] += q_tau * dt
 
 
 @njit(cache=True)
-def _accel_update(x, P, z, r_var, c):
-    """Update with z = [a_e - a_lf_e, a_n - a_lf_n] + c v_u + v (c: the grade's coupling, 2 numbers),
-    Joseph form exploiting the sparse H; returns the sample's yᵀS⁻¹y + log det(2πS)."""
-    HP = np.empty((2, 12))
-    for j in range(12):
-        HP[0, j] = P[6, j] - P[9, j] + c[0] * P[5, j]
-        HP[1, j] = P[7, j] - P[10, j] + c[1] * P[5, j]
+def _accel_update(x, P, z, R, c):
+    """The update with one rotated accelerometer pair, ``measurements.accelerometer``:
+    z = [a_e - a_lf_e, a_n - a_lf_n] + c v_u + v, v ~ N(0, R) (eq. 1, 15; c: the grade's coupling,
+    2 numbers), Joseph form exploiting the sparse H; returns the sample's yᵀS⁻¹y + log det(2πS)."""
+    HP = np.empty((2, _N))
+    for j in range(_N):
+        HP[0, j] = P[_AE, j] - P[_LFE, j] + c[0] * P[_VU, j]
+        HP[1, j] = P[_AN, j] - P[_LFN, j] + c[1] * P[_VU, j]
     S = np.empty((2, 2))
-    S[0, 0] = HP[0, 6] - HP[0, 9] + c[0] * HP[0, 5] + r_var
-    S[0, 1] = HP[0, 7] - HP[0, 10] + c[1] * HP[0, 5]
-    S[1, 0] = HP[1, 6] - HP[1, 9] + c[0] * HP[1, 5]
-    S[1, 1] = HP[1, 7] - HP[1, 10] + c[1] * HP[1, 5] + r_var
+    S[0, 0] = HP[0, _AE] - HP[0, _LFE] + c[0] * HP[0, _VU] + R[0, 0]
+    S[0, 1] = HP[0, _AN] - HP[0, _LFN] + c[1] * HP[0, _VU] + R[0, 1]
+    S[1, 0] = HP[1, _AE] - HP[1, _LFE] + c[0] * HP[1, _VU] + R[1, 0]
+    S[1, 1] = HP[1, _AN] - HP[1, _LFN] + c[1] * HP[1, _VU] + R[1, 1]
     det = S[0, 0] * S[1, 1] - S[0, 1] * S[1, 0]
     Si = np.empty((2, 2))
     Si[0, 0], Si[0, 1], Si[1, 0], Si[1, 1] = S[1, 1] / det, -S[0, 1] / det, -S[1, 0] / det, S[0, 0] / det
-    y0 = z[0] - (x[6] - x[9] + c[0] * x[5])
-    y1 = z[1] - (x[7] - x[10] + c[1] * x[5])
-    K = np.empty((12, 2))
-    for i in range(12):  # K = (HP)ᵀ S⁻¹
+    y0 = z[0] - (x[_AE] - x[_LFE] + c[0] * x[_VU])
+    y1 = z[1] - (x[_AN] - x[_LFN] + c[1] * x[_VU])
+    K = np.empty((_N, 2))
+    for i in range(_N):  # K = (HP)ᵀ S⁻¹
         K[i, 0] = HP[0, i] * Si[0, 0] + HP[1, i] * Si[1, 0]
         K[i, 1] = HP[0, i] * Si[0, 1] + HP[1, i] * Si[1, 1]
-    for i in range(12):
+    for i in range(_N):
         x[i] += K[i, 0] * y0 + K[i, 1] * y1
-    KS = np.empty((12, 2))
-    for i in range(12):
+    KS = np.empty((_N, 2))
+    for i in range(_N):
         KS[i, 0] = K[i, 0] * S[0, 0] + K[i, 1] * S[1, 0]
         KS[i, 1] = K[i, 0] * S[0, 1] + K[i, 1] * S[1, 1]
-    for i in range(12):  # Joseph: P - K HP - (K HP)ᵀ + K S Kᵀ
-        for j in range(i, 12):
+    for i in range(_N):  # Joseph: P - K HP - (K HP)ᵀ + K S Kᵀ
+        for j in range(i, _N):
             value = (P[i, j] - K[i, 0] * HP[0, j] - K[i, 1] * HP[1, j] - K[j, 0] * HP[0, i] - K[j, 1] * HP[1, i]
                      + KS[i, 0] * K[j, 0] + KS[i, 1] * K[j, 1])
             P[i, j] = value
@@ -131,30 +139,31 @@ def _accel_update(x, P, z, r_var, c):
 def _sd_update(x, P, sat_ref, sat_rov, z, a2, b2, scale):
     """Single-difference update (eq. 4, τ in the state) in Joseph form; returns the NIS and log det(2πS).
 
-    h = |s_rov - r| - |s_ref| + τ, H = [-u, 0, …, 1], R diagonal with the elevation weighting
-    σ² = a² + b²/sin²(el) at each receiver times each row's ``scale`` (L2's ratio²), exactly as
-    ``measurements.single_difference``.
+    ``measurements.single_difference``: h = |s_rov - r| - |s_ref| + τ, H = [-u, 0, …, 1], R diagonal
+    with the elevation weighting σ² = a² + b²/sin²(el) at each receiver times each row's ``scale``
+    (L2's ratio²).
     """
     m = z.shape[0]
-    HP = np.empty((m, 12))
+    HP = np.empty((m, _N))
     y = np.empty(m)
     var = np.empty(m)
     u = np.empty((m, 3))
     for i in range(m):
-        le, ln, lu = sat_rov[i, 0] - x[0], sat_rov[i, 1] - x[1], sat_rov[i, 2] - x[2]
+        le, ln, lu = sat_rov[i, 0] - x[_R0], sat_rov[i, 1] - x[_R0 + 1], sat_rov[i, 2] - x[_R0 + 2]
         rng = np.sqrt(le * le + ln * ln + lu * lu)
         ref = np.sqrt(sat_ref[i, 0] ** 2 + sat_ref[i, 1] ** 2 + sat_ref[i, 2] ** 2)
         u[i, 0], u[i, 1], u[i, 2] = le / rng, ln / rng, lu / rng
-        y[i] = z[i] - (rng - ref + x[11])
-        sin_rov = max(np.sin(np.arctan2(lu, np.sqrt(le * le + ln * ln))), 1e-3)
-        sin_ref = max(np.sin(np.arctan2(sat_ref[i, 2], np.sqrt(sat_ref[i, 0] ** 2 + sat_ref[i, 1] ** 2))), 1e-3)
+        y[i] = z[i] - (rng - ref + x[_TAU])
+        sin_rov = max(np.sin(np.arctan2(lu, np.sqrt(le * le + ln * ln))), MIN_SIN_ELEVATION)
+        sin_ref = max(np.sin(np.arctan2(sat_ref[i, 2], np.sqrt(sat_ref[i, 0] ** 2 + sat_ref[i, 1] ** 2))),
+                      MIN_SIN_ELEVATION)
         var[i] = scale[i] * (2.0 * a2 + b2 / (sin_rov * sin_rov) + b2 / (sin_ref * sin_ref))
-        for j in range(12):
-            HP[i, j] = -u[i, 0] * P[0, j] - u[i, 1] * P[1, j] - u[i, 2] * P[2, j] + P[11, j]
+        for j in range(_N):
+            HP[i, j] = -u[i, 0] * P[_R0, j] - u[i, 1] * P[_R0 + 1, j] - u[i, 2] * P[_R0 + 2, j] + P[_TAU, j]
     S = np.empty((m, m))
     for i in range(m):
         for k in range(m):
-            S[i, k] = -u[k, 0] * HP[i, 0] - u[k, 1] * HP[i, 1] - u[k, 2] * HP[i, 2] + HP[i, 11]
+            S[i, k] = -u[k, 0] * HP[i, _R0] - u[k, 1] * HP[i, _R0 + 1] - u[k, 2] * HP[i, _R0 + 2] + HP[i, _TAU]
         S[i, i] += var[i]
     S = 0.5 * (S + S.T)
     L = np.linalg.cholesky(S)
@@ -166,8 +175,8 @@ def _sd_update(x, P, sat_ref, sat_rov, z, a2, b2, scale):
     x += K @ y
     KS = K @ S
     KHP = K @ HP
-    for i in range(12):
-        for j in range(i, 12):
+    for i in range(_N):
+        for j in range(i, _N):
             value = P[i, j] - KHP[i, j] - KHP[j, i] + np.dot(KS[i], K[j])
             P[i, j] = value
             P[j, i] = value
@@ -180,13 +189,13 @@ def _store_covariance(out_P, row, P):
     if out_P.ndim == 3:
         out_P[row] = P
     else:
-        for i in range(12):
+        for i in range(_N):
             out_P[row, i] = P[i, i]
-        out_P[row, 12] = P[3, 4]
+        out_P[row, _N] = P[_V0, _V0 + 1]
 
 
 @njit(cache=True)
-def _accel_segment(x, P, t_prev, times, z, coupling, alpha, B, sigma_lf, q_tau, r_var, out_x, out_P, start,
+def _accel_segment(x, P, t_prev, times, z, coupling, alpha, B, sigma_lf, q_tau, R_acc, out_x, out_P, start,
                    pred_x, pred_P, neg2_log_likelihood):
     """Process accelerometer samples times[k], z[k] (grade couplings coupling[k]); write outputs
     from row ``start``; returns t and neg2_log_likelihood plus each sample's yᵀS⁻¹y + log det(2πS)
@@ -203,7 +212,7 @@ def _accel_segment(x, P, t_prev, times, z, coupling, alpha, B, sigma_lf, q_tau, 
         if keep_pred:
             pred_x[start + k] = x
             pred_P[start + k] = P
-        neg2_log_likelihood += _accel_update(x, P, z[k], r_var, coupling[k])
+        neg2_log_likelihood += _accel_update(x, P, z[k], R_acc, coupling[k])
         out_x[start + k] = x
         _store_covariance(out_P, start + k, P)
         t_prev = times[k]
@@ -291,9 +300,10 @@ def accel_coupling(inputs: EstimationProblem) -> np.ndarray:
 
 
 def filter_parameters(model: StateModel):
-    """(α (3,), B, σ_lf, q_τ, σ_acc²): the model's numbers as the compiled kernels take them."""
+    """(α (3,), B, σ_lf, q_τ, R_acc (2, 2)): the model's numbers as the compiled kernels take them."""
     alpha = np.array(model.accel_rw_psd_m2ps5, dtype=float)
-    return alpha, model.lf_rate_per_s, model.lf_sigma_mps2, model.clock_rw_psd_m2ps, model.accel_sigma_mps2**2
+    R_acc = np.ascontiguousarray(accelerometer_r(model))
+    return alpha, model.lf_rate_per_s, model.lf_sigma_mps2, model.clock_rw_psd_m2ps, R_acc
 
 
 def _forward(model: StateModel, inputs: EstimationProblem, differences: str, covariance: str, chunk: int | None):
@@ -309,7 +319,7 @@ def _forward(model: StateModel, inputs: EstimationProblem, differences: str, cov
     x, P = inputs.initial_state(model, t_prev)
     out_x = np.empty((n, 12))
     out_P = np.empty((n, 12, 12)) if covariance == "full" else np.empty((n, 13))
-    _, _, _, q_tau, r_var = filter_parameters(model)
+    _, _, _, q_tau, R_acc = filter_parameters(model)
     weights = (model.phase_sigma_m**2, model.phase_sigma_elev_m**2)
     no_x, no_P = np.empty((0, 12)), np.empty((0, 12, 12))
     # an accelerometer sample at the very time of a GNSS epoch comes before it (as the sort does)
@@ -332,7 +342,7 @@ def _forward(model: StateModel, inputs: EstimationProblem, differences: str, cov
         a, b, j = start[p], stop[p], gnss[p]
         params = (piece_alpha[p], piece_rate[p], piece_sigma[p], q_tau)
         t_prev, neg2_log_likelihood = _accel_segment(x, P, t_prev, t_acc[a:b], z_acc[a:b], coupling[a:b], *params,
-                                                     r_var, out_x, out_P, a, no_x, no_P, neg2_log_likelihood)
+                                                     R_acc, out_x, out_P, a, no_x, no_P, neg2_log_likelihood)
         if j < 0:
             continue
         epoch = inputs.gnss[j]

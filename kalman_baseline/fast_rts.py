@@ -131,7 +131,7 @@ def _rts_step(x, P, dt_next, B, x_pred_next, P_pred_next, xs, Ps, A, L, G, D, DG
 
 @njit(cache=True)
 def _backward(ck_x, ck_P, ck_t, start, stop, gnss, piece_sigma, piece_rate, piece_alpha, gnss_t, t_acc, z_acc, coupling,
-              q_tau, r_var, forward_x, out_x, out_P, bx, bP, bx_pred, bP_pred):
+              q_tau, R_acc, forward_x, out_x, out_P, bx, bP, bx_pred, bP_pred):
     """The backward pass over all pieces (the module's steps 1-3); returns max |re-run x - forward x|.
 
     piece_sigma, piece_rate, piece_alpha: (c,) a_lf's σ and B and (c, 3) α of each piece, as the
@@ -154,7 +154,7 @@ def _backward(ck_x, ck_P, ck_t, start, stop, gnss, piece_sigma, piece_rate, piec
         x[:] = ck_x[p]
         P[:, :] = ck_P[p]
         t_prev, _ = _accel_segment(x, P, ck_t[p], t_acc[a:b], z_acc[a:b], coupling[a:b], alpha, B, sigma_lf, q_tau,
-                                   r_var, bx, bP, 0, bx_pred, bP_pred, 0.0)
+                                   R_acc, bx, bP, 0, bx_pred, bP_pred, 0.0)
         for k in range(m):
             dt[k] = t_acc[a + k] - (t_acc[a + k - 1] if k > 0 else ck_t[p])  # the Δt the kernel used
             for i in range(12):
@@ -206,10 +206,10 @@ def rts_backward(model: StateModel, inputs: EstimationProblem, forward: FilterRe
     out_x = np.empty((n, 12))
     out_P = np.empty((n, 12, 12)) if covariance == "full" else np.empty((n, 13))
     ck = checkpoints
-    _, _, _, q_tau, r_var = filter_parameters(model)
+    _, _, _, q_tau, R_acc = filter_parameters(model)
     alpha, rate, sigma = ck.piece_parameters()
     mismatch = _backward(ck.x, ck.P, ck.t_rel_s, ck.start, ck.stop, ck.gnss, sigma, rate, alpha,
-                         forward.gnss_t_rel_s, t_acc, z_acc, accel_coupling(inputs), q_tau, r_var,
+                         forward.gnss_t_rel_s, t_acc, z_acc, accel_coupling(inputs), q_tau, R_acc,
                          np.ascontiguousarray(forward.x),
                          out_x, out_P, *buffers)
     if mismatch != 0.0:  # a bug (the kernels are deterministic), not bad input

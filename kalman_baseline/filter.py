@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.linalg
 
-from phasefusion.measurements import double_difference, single_difference
+from phasefusion.measurements import accelerometer_r, double_difference, single_difference
 from phasefusion.model import N_STATES, StateModel
 from phasefusion.problem import ACCEL, GNSS, EstimationProblem
 from phasefusion.rules import gap_threshold_s
@@ -98,7 +98,7 @@ def forward_filter(model: StateModel, inputs: EstimationProblem, differences: st
     gnss_only = inputs.accel_t_rel_s is None
     t_prev = events[0][0]
     x, P = inputs.initial_state(model, t_prev)
-    R_acc = model.accel_sigma_mps2**2 * np.eye(2)
+    R_acc = accelerometer_r(model)
     out_t, out_x, out_P, out_status, steps = [], [], [], [], []
     nis, nis_dof, gnss_t = [], [], []
     neg2_log_likelihood = 0.0

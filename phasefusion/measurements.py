@@ -49,6 +49,7 @@ ACCEL_H = np.zeros((2, N_STATES))
 ACCEL_H[0, ACC.start] = ACCEL_H[1, ACC.start + 1] = 1.0  # a_e, a_n
 ACCEL_H[0, ACC_LF.start] = ACCEL_H[1, ACC_LF.start + 1] = -1.0  # - a_lf, eq. (15)
 ACCEL_H.setflags(write=False)
+MIN_SIN_ELEVATION = 1e-3  # sin(el) is bounded below in the elevation weighting: a satellite at the horizon
 VU = VEL.start + 2  # v_u: the road's grade is v_u / |v_h|, and tilts gravity into the forward axis
 
 
@@ -77,16 +78,23 @@ def accelerometer_h(grade_coupling_per_s=None) -> np.ndarray:
     return H
 
 
+def accelerometer_r(model: StateModel) -> np.ndarray:
+    """R (2, 2) of the rotated accelerometer pair, (m/s²)²: σ²I (eq. 1, 15).
+
+    The two axes carry independent white noise of equal σ, so the rotated noise T σ²I Tᵀ = σ²I
+    does not depend on θ.
+    """
+    return model.accel_sigma_mps2**2 * np.eye(2)
+
+
 def accelerometer(model: StateModel, x: np.ndarray, grade_coupling_per_s=None) -> Linearization:
     """Rotated accelerometer pair z = [a_e - a_lf_e, a_n - a_lf_n] + c v_u + v (eq. 1, 15).
 
     c: the sample's grade coupling (``accelerometer_h``), zero without one. Linear: H does not
-    depend on x. The two axes carry independent white noise of equal σ, so the rotated noise
-    T σ²I Tᵀ = σ²I does not depend on θ.
+    depend on x. The reference of every estimator's accelerometer update and of the compiled kernels.
     """
     H = accelerometer_h(grade_coupling_per_s)
-    R = model.accel_sigma_mps2**2 * np.eye(2)
-    return Linearization(H @ x, H, R)
+    return Linearization(H @ x, H, accelerometer_r(model))
 
 
 # --- carrier phase and code ---------------------------------------------------------------------
@@ -104,7 +112,7 @@ def undifferenced_variance_m2(model: StateModel, elevation_rad, kind: str = "pha
     else:
         raise ValueError(f"kind must be 'phase' or 'code', not {kind!r}")
     sin_el = np.sin(np.asarray(elevation_rad, float))
-    variance = a**2 + b**2 / np.maximum(sin_el, 1e-3) ** 2
+    variance = a**2 + b**2 / np.maximum(sin_el, MIN_SIN_ELEVATION) ** 2
     if kind == "phase" and freq is not None:
         variance = variance * phase_variance_scale(model, freq)
     return variance

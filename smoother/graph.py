@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import gtsam
 import numpy as np
 
+from phasefusion.measurements import accelerometer_r
 from phasefusion.model import N_STATES, POS, StateModel
 from phasefusion.problem import ACCEL, EstimationProblem
 from phasefusion.schedule import process_schedule
@@ -82,7 +83,7 @@ def build_event_graph(model: StateModel, inputs: EstimationProblem, initial_stat
     graph = gtsam.NonlinearFactorGraph()
     initial = gtsam.Values()
     graph.add(gtsam.PriorFactorVector(X(0), x0, gtsam.noiseModel.Gaussian.Covariance(P0)))
-    R_acc = model.accel_sigma_mps2**2 * np.eye(2)
+    R_acc = accelerometer_r(model)
     output = np.full(times.size, -1)
     gnss_only = inputs.accel_t_rel_s is None
     n_out = 0

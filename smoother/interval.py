@@ -23,9 +23,10 @@ from dataclasses import dataclass, field
 import gtsam
 import numpy as np
 
+from phasefusion.measurements import accelerometer_r
+from phasefusion.model import N_STATES, StateModel
 from phasefusion.problem import EstimationProblem
 from phasefusion.schedule import process_schedule
-from phasefusion.model import N_STATES, StateModel
 
 from .factors import PhaseMeasurement, double_difference_factor, single_difference_factor
 from .interval_kernels import interval_factors
@@ -88,7 +89,7 @@ def _container(factor: gtsam.JacobianFactor, keys) -> gtsam.LinearContainerFacto
 
 def _accel(model, key, inputs: EstimationProblem, index: int):
     """Accelerometer sample ``index`` on state ``key`` (its grade coupling on v_u included)."""
-    W = _whitened(model.accel_sigma_mps2**2 * np.eye(2))
+    W = _whitened(accelerometer_r(model))
     return gtsam.JacobianFactor(key, W @ inputs.accel_h(index), W @ inputs.accel_enu_mps2[index],
                                 gtsam.noiseModel.Unit.Create(2))
 

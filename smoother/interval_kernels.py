@@ -38,7 +38,9 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-N_STATE = 12
+from phasefusion.model import N_STATES
+
+N_STATE = N_STATES  # the layout of phasefusion.model; groups index into it
 
 
 @njit(cache=True)

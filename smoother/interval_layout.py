@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from phasefusion.measurements import ACCEL_H, VU
+from phasefusion.measurements import ACCEL_H, VU, accelerometer_r
 from phasefusion.model import N_STATES, StateModel
 from phasefusion.problem import EstimationProblem
 from phasefusion.schedule import ProcessSchedule, process_schedule
@@ -131,7 +131,7 @@ def interval_algebra(model: StateModel, inputs: EstimationProblem, layout: Inter
     schedule = process_schedule(model, inputs)
     step_u, dt_unique_s, model_u = layout.distinct_steps(schedule)
     G, U = len(groups), dt_unique_s.size
-    W = np.linalg.inv(np.linalg.cholesky(model.accel_sigma_mps2**2 * np.eye(2)))
+    W = np.linalg.inv(np.linalg.cholesky(accelerometer_r(model)))
     H_w = W @ ACCEL_H  # unit noise: sequential scalar updates are exact
     Phi_all, Q_all = np.empty((U, N_STATES, N_STATES)), np.empty((U, N_STATES, N_STATES))
     for m, own in enumerate(schedule.models):

@@ -1,0 +1,107 @@
+"""Every compiled kernel equals the reference update built from the one model.
+
+The models are written once: Φ(Δt), Q(Δt) in ``StateModel.discretize`` (eq. 9-16), h, H, R of the
+accelerometer in ``measurements.accelerometer`` (eq. 1, 15) and of the single differences in
+``measurements.single_difference`` (eq. 4). The compiled kernels exploit their structure; here each
+is run on random states and covariances against the plain Joseph-form update with those (H, R),
+as every GTSAM factor is tested against numerical derivatives.
+"""
+
+import numpy as np
+import pytest
+
+from phasefusion.kalman_baseline.fast import _accel_update, _propagate, _sd_update, filter_parameters
+from phasefusion.kalman_baseline.filter import _update
+from phasefusion.measurements import (ACCEL_H, VU, accelerometer, accelerometer_r, phase_variance_scale,
+                                      single_difference)
+from phasefusion.model import N_STATES, StateModel
+from phasefusion.smoother import interval_kernels
+
+SEEDS = range(5)
+RTOL_KERNEL = 1e-10  # relative to the largest entry: the kernels reorder sums, nothing else
+MODEL = StateModel(accel_rw_psd_m2ps5=(0.31, 0.47, 0.023), lf_rate_per_s=0.37, lf_sigma_mps2=0.013,
+                   accel_sigma_mps2=0.041, phase_sigma_l2_ratio=1.7)
+
+
+def _random_state(rng):
+    """x (12,) and an SPD P (12, 12) of mixed scales, as a running filter holds them."""
+    A = rng.normal(size=(N_STATES, N_STATES)) * rng.uniform(0.01, 1.0, size=N_STATES)
+    return rng.normal(size=N_STATES), A @ A.T + 1e-4 * np.eye(N_STATES)
+
+
+def _close(actual, expected):
+    scale = np.abs(expected).max()
+    np.testing.assert_allclose(actual, expected, rtol=0, atol=RTOL_KERNEL * scale)
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_the_compiled_propagation_is_the_models_phi_and_q(seed):
+    rng = np.random.default_rng(seed)
+    x, P = _random_state(rng)
+    dt = float(rng.uniform(1e-4, 2.0))
+    alpha, B, sigma_lf, q_tau, _ = filter_parameters(MODEL)
+    x_k, P_k = x.copy(), P.copy()
+    _propagate(x_k, P_k, dt, alpha, B, sigma_lf, q_tau)
+    Phi, Q = MODEL.discretize(dt)
+    _close(x_k, Phi @ x)
+    _close(P_k, Phi @ P @ Phi.T + Q)
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+@pytest.mark.parametrize("coupled", [False, True], ids=["level", "grade-coupled"])
+def test_the_compiled_accelerometer_update_is_the_models(seed, coupled):
+    rng = np.random.default_rng(seed)
+    x, P = _random_state(rng)
+    z = rng.normal(size=2)
+    c = rng.normal(scale=0.3, size=2) if coupled else np.zeros(2)
+    lin = accelerometer(MODEL, x, c if coupled else None)
+    x_ref, P_ref, nis, logdet = _update(x, P, lin.H, z - lin.prediction, lin.R)
+    x_k, P_k = x.copy(), P.copy()
+    neg2_log_l = _accel_update(x_k, P_k, z, np.ascontiguousarray(accelerometer_r(MODEL)), c)
+    _close(x_k, x_ref)
+    _close(P_k, P_ref)
+    assert neg2_log_l == pytest.approx(nis + logdet, rel=RTOL_KERNEL)
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_the_compiled_single_difference_update_is_the_models(seed):
+    rng = np.random.default_rng(seed)
+    x, P = _random_state(rng)
+    x[:3] = rng.normal(scale=100.0, size=3)  # a baseline of a few hundred metres
+    m = 7
+    direction = rng.normal(size=(m, 3))
+    direction[:, 2] = np.abs(direction[:, 2]) + 0.1  # above the horizon
+    sat_ref = 2.2e7 * direction / np.linalg.norm(direction, axis=1, keepdims=True)
+    sat_rov = sat_ref + rng.normal(scale=50.0, size=(m, 3))
+    freq = rng.integers(1, 3, size=m)
+    z = np.linalg.norm(sat_rov - x[:3], axis=1) - np.linalg.norm(sat_ref, axis=1) + rng.normal(scale=0.01, size=m)
+    lin = single_difference(MODEL, x, sat_ref, sat_rov, freq=freq)
+    x_ref, P_ref, nis_ref, logdet_ref = _update(x, P, lin.H, z - lin.prediction, lin.R)
+    x_k, P_k = x.copy(), P.copy()
+    nis, logdet = _sd_update(x_k, P_k, sat_ref, sat_rov, z, MODEL.phase_sigma_m**2, MODEL.phase_sigma_elev_m**2,
+                             phase_variance_scale(MODEL, freq).astype(float))
+    _close(x_k, x_ref)
+    _close(P_k, P_ref)
+    assert nis == pytest.approx(nis_ref, rel=RTOL_KERNEL)
+    assert logdet == pytest.approx(logdet_ref, rel=RTOL_KERNEL)
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+@pytest.mark.parametrize("coupled", [False, True], ids=["level", "grade-coupled"])
+def test_the_interval_kernels_accelerometer_rows_are_the_models_update(seed, coupled):
+    """The smoother's sequential whitened rows (one group holding every state, the affine part
+    zero) update the mean and covariance as the model's (H, R) does in one step."""
+    rng = np.random.default_rng(seed)
+    x, P = _random_state(rng)
+    z = rng.normal(size=2)
+    c = rng.normal(scale=0.3, size=2) if coupled else np.zeros(2)
+    lin = accelerometer(MODEL, x, c if coupled else None)
+    x_ref, P_ref, _, _ = _update(x, P, lin.H, z - lin.prediction, lin.R)
+    W = np.linalg.inv(np.linalg.cholesky(lin.R))  # whitening, as interval_layout does
+    n = N_STATES
+    m, K, P_k = x.copy(), np.zeros((n, n)), P.copy()
+    work = [np.zeros((n, n)), np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n)]
+    interval_kernels._accel_update(np.ascontiguousarray(W @ ACCEL_H), np.array([0, 1]), W @ z, W @ c,
+                                   VU if coupled else -1, m, K, P_k, False, *work, n)
+    _close(m, x_ref)
+    _close(P_k, P_ref)
