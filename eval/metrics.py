@@ -1,45 +1,16 @@
 """Metrics of solutions: against the truth of a simulated drive, between estimators, across runs.
 
-Pure functions on the DataFrames of DESIGN.md (solution and truth tables, ``phasefusion.tables``);
-they return plain JSON-able dicts (floats, ints, strings), so a Monte Carlo worker can write them
-as they are.
+Pure functions on the solution and truth tables of ``phasefusion.tables``; they return plain
+JSON-able dicts (floats, ints, strings), so a Monte Carlo worker can write them as they are.
+Errors are ``e = x̂ − x_true``, the truth interpolated linearly to the solution's times.
 
-Errors are ``e = x̂ − x_true`` with the truth interpolated linearly to the solution's times.
-
-NEES. Per state block (position e, n, u; velocity e, n, u) the *diagonal* NEES of each sample,
-``q_k = Σ_i e_i² / σ_i²`` over the block's m = 3 components, using only the per-sample marginal
-variances a solution table carries (not the within-block covariances). For a consistent estimator
-E[q_k] = m whatever the correlation between the components, so the mean is a fair test; the band
-around it is approximate where components are correlated.
-
-The band. Samples at 1 kHz are anything but independent: an error persists over many GNSS epochs.
-The mean of n samples of q, were they independent χ²(m), would satisfy n·q̄ ~ χ²(m n). We use that
-form with n replaced by an *effective* number of independent samples,
-``n_eff = n / τ_int``, where τ_int is the integrated autocorrelation time (in samples) of the series
-q_k itself — which is what the variance of its mean depends on: Var(q̄) = Var(q) τ_int / n. τ_int
-is estimated from the data with Sokal's automatic window (the sum of the autocorrelation up to the
-first lag W ≥ ``SOKAL_WINDOW_C`` · τ(W)). The two-sided 95 % band of the mean is then
-``m · χ²_{0.025, 0.975}(m n_eff) / (m n_eff)``, reported with its ``dof = m n_eff``. A drive shorter
-than a few correlation times gives an n_eff of a few, and a correspondingly wide band.
-
-Coverage. The k=2 coverage of one run is the mean of the indicator |e| ≤ 2σ, as correlated in time
-as the errors: a smoother's position error stays put for many seconds (τ_int 18 s on a 300 s
-`outage` drive: n_eff 16). Its band is where an honest estimator's coverage falls with 95 %
-probability: the binomial quantiles of n_eff draws at P(|z| ≤ 2) = 0.9545, n_eff from the τ_int
-of z = e/σ. The indicator |z| ≤ 2 itself is less correlated than z, but its τ_int, estimated from
-one run, came out low enough that honest AR(1) runs fell outside their band 9-13 % of the time
-(and a run inside ±2σ throughout has no correlation to measure); from z the band errs wide.
-
-Regimes. The same coverage, RMS and median σ are also given while the vehicle stands (true
-horizontal speed below ``STANDING_SPEED_KMH``) and while it moves. A pooled coverage can sit in
-its band as a blend of a σ too large at a standstill and too small in motion: on 20 s of `paper`
-(20 seeds, each tuned; 59 % of the samples stand) the filter's v_u was covered 0.992 standing and
-0.897 moving, 0.953 pooled (the smoothed 0.993, 0.947, 0.974), until the standstill got its own
-random walk and a_lf (``phasefusion.standstill``): then 0.969, 0.946, 0.959 (smoothed 0.966, 0.972,
-0.968).
-A true standstill is exactly still, so its errors come from the measurements alone and any σ the
-model's process noise adds there covers them: a coverage above the band while standing is the
-expected sign of that, not of a wrong σ in motion.
+Samples at 1 kHz are anything but independent (an error persists over many GNSS epochs), so each
+band here — of a NEES mean (``nees_band``) and of a k = 2 coverage (``coverage_band``) — counts
+the *effective* samples ``n_eff = n / τ_int``, τ_int the integrated autocorrelation time of the
+series (``integrated_autocorrelation_time``). A drive shorter than a few correlation times has an
+n_eff of a few and a correspondingly wide band. Coverage, RMS and median σ are also given standing
+and moving (``REGIMES``): a pooled coverage can blend a σ too large at a standstill with one too
+small in motion.
 """
 
 from __future__ import annotations
@@ -51,17 +22,18 @@ import pandas as pd
 from scipy import stats
 
 from phasefusion.errors import PhasefusionError
+# COVERAGE_FACTOR and HONEST_COVERAGE stay importable from here (the rules' own names)
+from phasefusion.rules import COVERAGE_FACTOR, HONEST_COVERAGE, STANDSTILL_SPEED_KMH
 from phasefusion.tables import QUANTITY_COLUMNS, STATUS_VALUES
 
 BLOCKS = {"position": ("e_m", "n_m", "u_m"), "velocity": ("ve_mps", "vn_mps", "vu_mps")}
-COVERAGE_FACTOR = 2.0  # k = 2: the expanded uncertainty of the paper (±0.2 km/h at k = 2)
-BAND_PROBABILITY = 0.95  # two-sided χ² band of the NEES mean
+BAND_PROBABILITY = 0.95  # two-sided bands: of the NEES mean, and of an honest k = 2 coverage
 SOKAL_WINDOW_C = 5.0  # Sokal's window constant for the integrated autocorrelation time
-MAX_CORRELATION_SAMPLES = 100_000  # longer series are thinned for τ_int (0.24 s per 900 000-sample FFT)
-HONEST_COVERAGE = float(stats.norm.cdf(COVERAGE_FACTOR) - stats.norm.cdf(-COVERAGE_FACTOR))  # 0.9545
+MAX_CORRELATION_SAMPLES = 100_000  # longer series are thinned for τ_int (an FFT of 10⁶ samples is slow)
 TIME_TOLERANCE_S = 1e-6  # a solution time this close to the truth's ends counts as inside (1 µs ≪ 1 ms)
 SD_PERCENTILE = 95.0
-STANDING_SPEED_KMH = 0.36  # a sample whose true horizontal speed is below this stands (0.1 m/s)
+# a sample whose true horizontal speed (the truth's speed_kmh column) is below this stands
+STANDING_SPEED_KMH = STANDSTILL_SPEED_KMH
 REGIMES = ("standing", "moving")
 
 
@@ -118,13 +90,24 @@ def integrated_autocorrelation_time(x: np.ndarray, c: float = SOKAL_WINDOW_C) ->
 
 
 def nees_band(mean_dim: int, dof: float, probability: float = BAND_PROBABILITY) -> tuple[float, float]:
-    """Two-sided band of a NEES mean of expectation ``mean_dim`` distributed as mean_dim·χ²(dof)/dof."""
+    """Two-sided band of a NEES mean of expectation ``mean_dim`` distributed as mean_dim·χ²(dof)/dof:
+    ``mean_dim · χ²_{tail, 1−tail}(dof) / dof``, tail = (1 − probability)/2.
+
+    n independent χ²(m) samples would have n·q̄ ~ χ²(m n); correlated ones are given
+    ``dof = m · n_eff`` (Var(q̄) = Var(q) τ_int / n).
+    """
     tail = (1.0 - probability) / 2.0
     lower, upper = stats.chi2.ppf([tail, 1.0 - tail], dof) * mean_dim / dof
     return float(lower), float(upper)
 
 
 def _nees_block(error: np.ndarray, sd: np.ndarray, step_s: float, source) -> dict:
+    """Diagonal NEES of one state block: ``q_k = Σ_i e_i² / σ_i²`` over its m components, (n, m) inputs.
+
+    Only the marginal variances a solution table carries are used, not the within-block
+    covariances: E[q_k] = m whatever the correlation between the components, so the mean is a fair
+    test; its band (n_eff from the τ_int of q itself) is approximate where they are correlated.
+    """
     if np.any(~(sd > 0)):
         raise PhasefusionError(source, "a standard deviation of zero: the NEES needs σ > 0 at every sample")
     q = np.sum((error / sd) ** 2, axis=1)  # diagonal NEES: Σ e_i² / σ_i²
@@ -150,7 +133,8 @@ def against_truth(solution: pd.DataFrame, truth: pd.DataFrame, *, source=None) -
         "nees": {"position"|"velocity": {"mean", "lower", "upper", "dof", "dim", "n_eff",
         "correlation_time_s"}}, "u95_speed_kmh": median 2σ of speed, "samples": n,
         "regimes": {"standing"|"moving": {"samples", "columns": {col: {"coverage_k2", "rms",
-        "median_sd"}}}} (``columns`` empty where the regime has no sample)}.
+        "median_sd"}}}} (standing: the truth's speed_kmh below ``STANDING_SPEED_KMH``; ``columns``
+        empty where the regime has no sample)}.
 
     Raises:
         PhasefusionError: the solution's times reach outside the truth, or do not overlap it.
@@ -183,7 +167,12 @@ def against_truth(solution: pd.DataFrame, truth: pd.DataFrame, *, source=None) -
 
 
 def _regime(errors: dict, sds: dict, mask: np.ndarray) -> dict:
-    """Coverage, RMS and median σ of each column over the samples of one regime (``mask``)."""
+    """Coverage, RMS and median σ of each column over the samples of one regime (``mask``).
+
+    A true standstill is exactly still, so its errors come from the measurements alone and any σ
+    the process noise adds there covers them: a coverage above its band while standing is the
+    expected sign of that, not of a wrong σ in motion.
+    """
     if not mask.any():
         return {"samples": 0, "columns": {}}
     columns = {}
@@ -203,14 +192,22 @@ def effective_samples(x: np.ndarray, most: int = MAX_CORRELATION_SAMPLES) -> flo
 
 
 def _coverage_samples(e: np.ndarray, sd: np.ndarray) -> float:
-    """n_eff of a run's coverage (the module's Coverage): from z = e/σ's τ_int."""
+    """n_eff of a run's k = 2 coverage, the mean of the indicator |z| ≤ 2: from the τ_int of z = e/σ.
+
+    The indicator itself is less correlated than z, but a τ_int estimated from one run's indicator
+    comes out too low (and a run inside ±2σ throughout has no correlation to measure): from z the
+    band errs wide, not narrow.
+    """
     with np.errstate(divide="ignore", invalid="ignore"):
         return effective_samples(np.nan_to_num(e / sd))
 
 
 def coverage_band(n_eff: float, probability: float = BAND_PROBABILITY) -> tuple[float, float]:
-    """Where an honest estimator's k=2 coverage falls over n_eff independent samples: the binomial's
-    two-sided quantiles (a run of 16 such samples covers all of them with probability 0.47)."""
+    """Where an honest estimator's k=2 coverage falls over n_eff independent samples, (low, high):
+    ``B⁻¹_{tail, 1−tail}(n_eff, HONEST_COVERAGE) / n_eff``, the binomial's two-sided quantiles.
+
+    A short drive's band reaches 1: 16 such samples are all covered with probability 0.9545¹⁶ = 0.47.
+    """
     n = max(int(round(n_eff)), 1)
     tail = (1.0 - probability) / 2.0
     low, high = stats.binom.ppf([tail, 1.0 - tail], n, HONEST_COVERAGE) / n

@@ -6,13 +6,16 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import pandas as pd
+
 from phasefusion.atomic import atomic_path
+from phasefusion.eval.metrics import REGIMES, summarise
+from phasefusion.eval.montecarlo_plots import write_plots
+# the pooled k=2 coverage's band; importable from here and from phasefusion.eval.montecarlo
+from phasefusion.rules import COVERAGE_BAND
 
 SUMMARY_FORMAT = "phasefusion-montecarlo-summary/1"
 SUMMARY_JSON, SUMMARY_CSV = "summary.json", "summary.csv"
-# k=2: 95 ± 2 % of the samples pooled over the runs (the band of tests/test_kalman_consistency.py);
-# runs of 10 s of the model scenario spread by 1-2 % each, so 20 of them pool to a standard error of ~0.4 %.
-COVERAGE_BAND = (0.93, 0.97)
 CHECKED_COLUMNS = ("e_m", "n_m", "u_m", "ve_mps", "vn_mps", "vu_mps", "speed_kmh")
 
 
@@ -22,10 +25,8 @@ def checks(per_run: list[dict]) -> dict:
 
     Beside the verdicts, ``coverage_k2["regimes"]`` pools the same columns over the samples standing
     and moving (``phasefusion.eval.metrics.REGIMES``): where a pooled coverage misses, which of the two it comes
-    from. They are figures, not checks: a 20 s run stands for seconds, far from a band's worth of samples.
+    from. They are figures, not checks: a short run stands for seconds, far from a band's worth of samples.
     """
-    from phasefusion.eval.metrics import summarise
-
     summary = summarise(per_run)["estimators"]
     verdicts = {}
     for name, across in summary.items():
@@ -49,8 +50,6 @@ def checks(per_run: list[dict]) -> dict:
 def _pooled_regimes(scored: list[dict]) -> dict:
     """{regime: {"samples", "columns": {column: pooled coverage}}} over the runs' samples of each regime
     (runs scored before regimes were recorded have none and are left out)."""
-    from phasefusion.eval.metrics import REGIMES
-
     pooled = {}
     for regime in REGIMES:
         parts = [r["regimes"][regime] for r in scored if r.get("regimes", {}).get(regime, {}).get("samples")]
@@ -89,12 +88,6 @@ def _csv_rows(metrics: dict, verdicts: dict) -> list[dict]:
 
 def write_summary(out: Path, identity: dict, runs: int, done: dict, failed: dict, execution: dict) -> dict:
     """summary.json, summary.csv and the plots from the finished seeds' results; returns the summary."""
-    import pandas as pd
-
-    from phasefusion.eval.metrics import summarise
-
-    from .montecarlo_plots import write_plots
-
     per_run = [done[seed] for seed in sorted(done)]
     finished_here = execution["submitted"] - len(failed)
     if execution["submitted"] and execution["wall_s"] > 0:

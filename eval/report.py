@@ -15,14 +15,14 @@ import html
 import os
 from pathlib import Path
 
-from phasefusion.eval.metrics import REGIMES, STANDING_SPEED_KMH
 from phasefusion.atomic import atomic_path
 from phasefusion.errors import PhasefusionError
+from phasefusion.eval.metrics import REGIMES, STANDING_SPEED_KMH
+from phasefusion.rules import HONEST_COVERAGE
 from phasefusion.tables import QUANTITY_COLUMNS
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 PAPER_U95_SPEED_KMH = 0.2
-COVERAGE_EXPECTED = 0.9545  # P(|z| ≤ 2) for a Gaussian error of the stated σ
 COVERAGE_MARK = (0.90, 0.99)  # cells outside are marked: σ too small below, too large above
 # column → (label, factor to the shown unit, shown unit)
 UNITS = {"e_m": ("east", 1e3, "mm"), "n_m": ("north", 1e3, "mm"), "u_m": ("up", 1e3, "mm"),
@@ -117,7 +117,7 @@ def _truth_sections(estimators: dict) -> str:
                          (_number(b["correlation_time_s"]), ""), (verdict, "name")])
     return (
         "<h2>k = 2 coverage against the truth</h2>\n"
-        f'<p class="note">Share of samples with |error| ≤ 2σ; {100 * COVERAGE_EXPECTED:.2f} % for Gaussian errors of '
+        f'<p class="note">Share of samples with |error| ≤ 2σ; {100 * HONEST_COVERAGE:.2f} % for Gaussian errors of '
         f"the stated σ. In brackets, where an honest estimator's share falls on this run with 95 % "
         f"probability: errors persist for seconds, so a run holds fewer independent samples than it has "
         f"rows. Red below that band (σ too small), yellow above it (σ too large).</p>\n"

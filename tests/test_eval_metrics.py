@@ -3,17 +3,18 @@
 import numpy as np
 import pandas as pd
 import pytest
-from scipy import signal, stats
+from scipy import signal
 
-from phasefusion.eval.metrics import (REGIMES, STANDING_SPEED_KMH, against_truth, integrated_autocorrelation_time, nees_band,
-                          summarise, truth_at, without_truth)
+from phasefusion.eval.metrics import (BAND_PROBABILITY, REGIMES, STANDING_SPEED_KMH, against_truth,
+                                      integrated_autocorrelation_time, nees_band, summarise, truth_at, without_truth)
 from phasefusion.errors import PhasefusionError
+from phasefusion.rules import HONEST_COVERAGE
 from phasefusion.tables import QUANTITY_COLUMNS, SD_COLUMNS
 
 RATE_HZ = 1000.0
 T0_S = 910_962_000.0
 N_SAMPLES = 20_000
-P_K2 = stats.norm.cdf(2.0) - stats.norm.cdf(-2.0)  # 0.9545: share of N(0,1) inside ±2
+P_K2 = HONEST_COVERAGE  # share of N(0,1) inside ±2
 Z_BINOMIAL = 4.0  # a binomial share is checked to 4 of its standard errors (false alarm 6e-5 per share)
 ATOL_EXACT = 1e-12  # a constant error is its own mean and RMS, up to rounding of 20 000 additions
 ATOL_INTERP_M = 1e-9  # linear truth interpolated to shifted times: exact up to rounding of 1e6 m values
@@ -144,9 +145,9 @@ def test_nees_band_holds_its_probability_on_correlated_errors():
         low, high = nees_band(3, 3 * REPLICA_SAMPLES)
         naive_inside += low <= b["mean"] <= high
     share = inside / N_REPLICAS
-    tolerance = Z_BINOMIAL * np.sqrt(0.95 * 0.05 / N_REPLICAS)  # binomial share of N_REPLICAS
-    assert abs(share - 0.95) < tolerance, share
-    assert naive_inside / N_REPLICAS < 0.95 - tolerance, naive_inside  # so the correlation matters
+    tolerance = Z_BINOMIAL * np.sqrt(BAND_PROBABILITY * (1 - BAND_PROBABILITY) / N_REPLICAS)  # binomial share
+    assert abs(share - BAND_PROBABILITY) < tolerance, share
+    assert naive_inside / N_REPLICAS < BAND_PROBABILITY - tolerance, naive_inside  # so the correlation matters
 
 
 def test_coverage_band_holds_honest_runs_and_flags_a_sigma_too_small():
@@ -169,9 +170,9 @@ def test_coverage_band_holds_honest_runs_and_flags_a_sigma_too_small():
             low, high = small[c]["coverage_k2_band"]
             flagged += small[c]["coverage_k2"] < low
             runs += 1
-    tolerance = Z_BINOMIAL * np.sqrt(0.95 * 0.05 / runs)
-    assert inside / runs > 0.95 - tolerance, inside / runs
-    assert naive_inside / runs < 0.95 - tolerance, naive_inside / runs
+    tolerance = Z_BINOMIAL * np.sqrt(BAND_PROBABILITY * (1 - BAND_PROBABILITY) / runs)
+    assert inside / runs > BAND_PROBABILITY - tolerance, inside / runs
+    assert naive_inside / runs < BAND_PROBABILITY - tolerance, naive_inside / runs
     assert flagged / runs > MIN_FLAGGED, flagged / runs
 
 

@@ -5,6 +5,7 @@ import pandas as pd
 import pytest
 
 from phasefusion.errors import PhasefusionError
+from phasefusion.rules import HONEST_COVERAGE
 from phasefusion.tables import (
     SOLUTION_COLUMNS, SPEED_CROSS_GAIN, TRUTH_COLUMNS, horizontal_speed, read_table, solution_table, write_table,
 )
@@ -63,9 +64,9 @@ def test_speed_sigma_covers_a_standstill_and_fades_to_the_linearisation(L):
         v = np.array([s, 0.0, 0.0]) + rng.standard_normal((n, 3)) @ L.T
         speed, sd = horizontal_speed(v, P)
         coverage[s] = np.mean(np.abs(speed - s) <= 2 * sd)
-    assert coverage[0.0] == pytest.approx(0.9545, abs=COVERAGE_TOL_STANDSTILL)
+    assert coverage[0.0] == pytest.approx(HONEST_COVERAGE, abs=COVERAGE_TOL_STANDSTILL)
     assert max(coverage[1.0], coverage[3.0]) <= MAX_COVERAGE_NEAR_STANDSTILL
-    assert coverage[40.0] == pytest.approx(0.9545, abs=COVERAGE_TOL_STANDSTILL)
+    assert coverage[40.0] == pytest.approx(HONEST_COVERAGE, abs=COVERAGE_TOL_STANDSTILL)
 
 
 def test_failed_write_leaves_nothing(tmp_path):
