@@ -11,23 +11,19 @@ seeds (samples weighted alike) with the band of its n_eff, N² / Σ nᵢ²/n_eff
 """
 
 import argparse
-import sys
 import tempfile
 from pathlib import Path
 
-# bench/smoother.py is named like the package this measures: keep this folder off the import path
-sys.path = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
+import numpy as np
+import pandas as pd
 
-import numpy as np  # noqa: E402
-import pandas as pd  # noqa: E402
-
-from phasefusion.eval.metrics import against_truth, coverage_band  # noqa: E402
-from phasefusion.kalman_baseline.solve import filter_run  # noqa: E402
-from phasefusion.gnss.preprocess import preprocess  # noqa: E402
-from phasefusion.run import load_run  # noqa: E402
-from phasefusion.sim.simulate import SimulationOptions, simulate  # noqa: E402
-from phasefusion.tuning import identify_run  # noqa: E402
-from phasefusion.smoother.solve import smooth_run  # noqa: E402
+from phasefusion.eval.metrics import against_truth, coverage_band
+from phasefusion.kalman_baseline.solve import filter_run
+from phasefusion.gnss.preprocess import preprocess
+from phasefusion.run import load_run
+from phasefusion.sim.simulate import SimulationOptions, simulate
+from phasefusion.tuning import identify_run
+from phasefusion.smoother.solve import smooth_run
 
 
 def evaluate(solution: pd.DataFrame, truth: pd.DataFrame, settle_s: float = 0.0) -> dict:

@@ -27,28 +27,29 @@ import numpy as np
 
 from phasefusion.kalman_baseline.fast import forward_filter_fast
 from phasefusion.kalman_baseline.fast_rts import rts_smooth_fast
-from phasefusion.kalman_baseline.filter import forward_filter, gnss_linearization, initial_state
-from phasefusion.kalman_baseline.inputs import FilterInputs, filter_inputs
+from phasefusion.kalman_baseline.filter import forward_filter, gnss_linearization
+from phasefusion.problem import EstimationProblem, estimation_problem
 from phasefusion.kalman_baseline.rts import rts_smooth
 from phasefusion.gnss.preprocess import preprocess
+from phasefusion.measurements import accelerometer_r
 from phasefusion.run import load_run
 from phasefusion.sim.simulate import simulate
 
 
-def _head(inputs: FilterInputs, seconds: float) -> FilterInputs:
+def _head(inputs: EstimationProblem, seconds: float) -> EstimationProblem:
     return inputs.window(-np.inf, inputs.accel_t_rel_s[0] + seconds)
 
 
-def _filterpy(model, inputs: FilterInputs):
+def _filterpy(model, inputs: EstimationProblem):
     """The same events with filterpy's KalmanFilter (predict with F, Q; update with H, R)."""
     from filterpy.kalman import KalmanFilter
 
     kf = KalmanFilter(dim_x=12, dim_z=2)
     t = min(inputs.accel_t_rel_s[0], inputs.gnss[0].t_rel_s)
-    kf.x, kf.P = initial_state(model, inputs, t)
+    kf.x, kf.P = inputs.initial_state(model, t)
     events = sorted([(g.t_rel_s, 1, j) for j, g in enumerate(inputs.gnss)]
                     + [(s, 0, i) for i, s in enumerate(inputs.accel_t_rel_s)])
-    R_acc = model.accel_sigma_mps2**2 * np.eye(2)
+    R_acc = accelerometer_r(model)
     for s, kind, index in events:
         kf.F, kf.Q = model.discretize(max(s - t, 0.0))
         kf.predict()
@@ -86,7 +87,7 @@ def _filter_figures(seed: int, reference_seconds: float, inputs_path: str, head_
     """Simulate and preprocess the run, pickle (model, inputs) and its head; the forward filters' lines."""
     with tempfile.TemporaryDirectory() as tmp:
         run = load_run(simulate("paper", seed, Path(tmp) / "paper", progress=False).run_toml)
-        inputs = filter_inputs(run, preprocess(run))
+        inputs = estimation_problem(run, preprocess(run))
     for path, what in ((inputs_path, inputs), (head_path, _head(inputs, reference_seconds))):
         with open(path, "wb") as f:
             pickle.dump((run.model, what), f)

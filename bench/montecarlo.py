@@ -8,15 +8,11 @@ task times alone would allow, the mean time of one run inside its task by stage,
 """
 
 import argparse
-import sys
 import tempfile
 import time
 from pathlib import Path
 
-# bench/smoother.py is named like the smoother package, and Dask's workers inherit this import path
-sys.path = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
-
-from phasefusion.eval.montecarlo import montecarlo  # noqa: E402
+from phasefusion.eval.montecarlo import montecarlo
 
 
 def measure(workers: int, runs: int, duration_s: float, estimators: list[str]) -> dict:

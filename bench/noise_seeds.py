@@ -6,33 +6,23 @@ draws only the noise (GNSS and accelerometer). The sky has no atmosphere and the
 model's own elevation law, so the measurement model is exact. Printed per quantity: the error's
 spread over the seeds against the estimator's σ (1 when σ is honest for this trajectory), the
 RMS error against σ, and the spread of the mean error over seeds (the trajectory's own bias).
-Measured 2026-12-13 (city, 6 seeds, 60 s), as recorded: position 0.89-0.94 σ, velocity 0.68-0.72 σ:
-about half of the velocity variance was the Gauss-Markov a_lf's share, which a smooth drive lacks.
-With the accelerometer restored (phasefusion/accel_restore.py): spread over seeds e/n 0.94/0.99 σ,
-ve/vn 0.94/0.90 σ, RMS 1.03-1.14 σ; the mean over seeds, 0.56-0.79 σ against a sampling level of
-0.37-0.41, is this trajectory's own error (the grade's 20 m window on its road); vu stays 0.71 σ
-(no accelerometer in the vertical: a random walk on a smooth road).
 """
 
 import argparse
 import dataclasses
-import sys
 import tempfile
 import warnings
 from pathlib import Path
 
-# bench/smoother.py is named like the package: keep this folder off the import path
-sys.path = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
+import numpy as np
 
-import numpy as np  # noqa: E402
-
-from phasefusion.eval.metrics import truth_at  # noqa: E402
-from phasefusion.kalman_baseline.solve import filter_run  # noqa: E402
-from phasefusion.gnss.preprocess import preprocess  # noqa: E402
-from phasefusion.run import load_run  # noqa: E402
-from phasefusion.sim import scenarios  # noqa: E402
-from phasefusion.sim.observables import NoiseModel  # noqa: E402
-from phasefusion.sim.simulate import SimulationOptions, simulate  # noqa: E402
+from phasefusion.eval.metrics import truth_at
+from phasefusion.kalman_baseline.solve import filter_run
+from phasefusion.gnss.preprocess import preprocess
+from phasefusion.run import load_run
+from phasefusion.sim import scenarios
+from phasefusion.sim.observables import NoiseModel
+from phasefusion.sim.simulate import SimulationOptions, simulate
 
 PHASE_M = (0.0006, 0.0005)  # a, b of σ² = a² + b²/sin²(el), what tune finds on the simulated receivers
 COLUMNS = ("e_m", "n_m", "u_m", "ve_mps", "vn_mps", "vu_mps")

@@ -10,24 +10,22 @@ error there, for the filter and its RTS pass (= the batch smoother), with a_lf's
 
 import argparse
 import dataclasses
-import sys
 import tempfile
 from pathlib import Path
 
-sys.path = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
+import numpy as np
+import pandas as pd
+from scipy import integrate
 
-import numpy as np  # noqa: E402
-import pandas as pd  # noqa: E402
-from scipy import integrate  # noqa: E402
-
-from phasefusion.eval.metrics import truth_at  # noqa: E402
-from phasefusion.kalman_baseline.fast_rts import rts_smooth_fast  # noqa: E402
-from phasefusion.kalman_baseline.inputs import filter_inputs  # noqa: E402
-from phasefusion.accel_restore import STANDARD_GRAVITY_MPS2, road_grade  # noqa: E402
-from phasefusion.gnss.preprocess import preprocess  # noqa: E402
-from phasefusion.run import load_run  # noqa: E402
-from phasefusion.sim.simulate import SimulationOptions, simulate  # noqa: E402
-from phasefusion.tuning import identify_run  # noqa: E402
+from phasefusion.eval.metrics import truth_at
+from phasefusion.kalman_baseline.fast_rts import rts_smooth_fast
+from phasefusion.problem import estimation_problem
+from phasefusion.accel_restore import STANDARD_GRAVITY_MPS2, road_grade
+from phasefusion.gnss.preprocess import preprocess
+from phasefusion.rules import KMH_PER_MPS
+from phasefusion.run import load_run
+from phasefusion.sim.simulate import SimulationOptions, simulate
+from phasefusion.tuning import identify_run
 
 
 def gap_figures(x, P, truth, inside):
@@ -36,7 +34,7 @@ def gap_figures(x, P, truth, inside):
     sd = np.sqrt(P[inside, :2])
     v = x[inside, 3:5]
     speed = np.hypot(v[:, 0], v[:, 1])
-    speed_error = speed - truth.speed_kmh.to_numpy()[inside] / 3.6
+    speed_error = speed - truth.speed_kmh.to_numpy()[inside] / KMH_PER_MPS
     # the speed's variance from the velocity block: (v/|v|)ᵀ Σ_v (v/|v|), with cov(v_e, v_n) in column 12
     u = v / np.maximum(speed, 1e-9)[:, None]
     speed_var = u[:, 0] ** 2 * P[inside, 3] + u[:, 1] ** 2 * P[inside, 4] + 2 * u[:, 0] * u[:, 1] * P[inside, 12]
@@ -62,7 +60,7 @@ def main():
             run = load_run(sim.run_toml)
             pre = preprocess(run)
             model = run.model if args.no_tune else identify_run(run, pre).apply(run.model)
-            inputs = filter_inputs(run, pre)
+            inputs = estimation_problem(run, pre)
             t = inputs.accel_t_rel_s
             truth = truth_at(run.truth, t + inputs.t0_s)
             epochs = pre.epochs[pre.epochs.fixed]

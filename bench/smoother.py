@@ -14,19 +14,15 @@ import argparse
 import multiprocessing
 import pickle
 import resource
-import sys
 import tempfile
 import time
 from pathlib import Path
 
-# this file is named like the package it measures: keep its folder off the import path
-sys.path = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
+import numpy as np
 
-import numpy as np  # noqa: E402
-
-from phasefusion.gnss.preprocess import preprocess  # noqa: E402
-from phasefusion.run import load_run  # noqa: E402
-from phasefusion.sim.simulate import SimulationOptions, simulate  # noqa: E402
+from phasefusion.gnss.preprocess import preprocess
+from phasefusion.run import load_run
+from phasefusion.sim.simulate import SimulationOptions, simulate
 
 WARM_UP_S = 5.0
 SOLVERS = ("batch", "isam2")

@@ -1,34 +1,17 @@
 """The low frequencies an AC-coupled accelerometer does not pass, restored before the estimators.
 
-The paper's accelerometers do not capture frequencies below 0.2 Hz (section 3) and its model
-leaves that part to a Gauss-Markov state a_lf (eq. 15-16) whose driving noise must cover
-everything a drive's low-frequency acceleration can do. But a first-order coupling of known corner
-ω_c is invertible: its output y obeys ẏ = ḟ - ω_c y, so the specific force is
+The paper's accelerometers pass nothing below 0.2 Hz (section 3), left to the Gauss-Markov state
+a_lf (eq. 15-16). But a first-order coupling of known corner ω_c is invertible: its output y obeys
+ẏ = ḟ - ω_c y, so the specific force is
 
     f(t) = y(t) + ω_c ∫₀ᵗ y dt' + f(0) - y(0),                                  (R1)
 
-up to the integration constant f(0) - y(0). Integrated the same way, the output offset b that
-follows the coupling becomes a ramp ω_c b t. Both constants, per axis, are fitted to the run's fixed GNSS
-baselines (``fit_offsets``). The grade of the road tilts gravity into the forward axis,
-g sin(atan(du/ds)), which an AC-coupled sensor mostly filtered away but the restored one passes in
-full; the grade du/ds comes from the GNSS heights against the distance travelled (``road_grade``)
-and its force is removed (``grade_force_mps2``). What remains for a_lf is the residual of these
-fits: millimetres per second squared instead of the whole sub-0.2 Hz acceleration, which makes the
-velocity several times more precise and its σ honest (see ``bench/noise_seeds.py``).
-
-The grade from heights is only as good as the heights: 1.5-2e-4 on `paper` drives whose epoch-wise
-heights carry 4.8 mm of noise, a force error of 2e-3 m/s² at 0.3-1 Hz (four times the white noise's
-power there, where GNSS and accelerometer hand over) that no model state described: speed
-covered 0.86 within 2σ on such a drive. Moving, the grade is v_u / |v_h| of the state itself, which
-GNSS and accelerometer both see, so the estimators take it from there (``grade_coupling``): the
-removed force is added back to first order and its coefficient on v_u enters H (blended in with
-speed, ``GRADE_COUPLING_SPEEDS_MPS``). Speed coverage on `paper` seeds 2 and 3 (900 s) rose from
-0.86 / 0.92 to 0.95-0.96 (RTS).
-
-Across a GNSS outage the grade is a bridge, not a measurement. ``grade_bridges`` measures how wrong
-such a bridge is on the run's own known road (``bridge_errors``) and turns that into a Gauss-Markov
-error a_lf takes over the outage (``Bridge.lf_sigma_mps2``, ``lf_rate_per_s``; the estimators read
-it through ``phasefusion.kalman_baseline.inputs.interval_lf_parameters``).
+and an output offset b after the coupling becomes a ramp ω_c b t; both constants are fitted per axis
+to the fixed GNSS baselines (``fit_offsets``), so a_lf is left mm/s² of residual, not the whole
+sub-0.2 Hz acceleration. The road grade's gravity g sin(atan(du/ds)), which the restored sensor
+passes in full, is taken from the GNSS heights against the distance travelled (``road_grade``) and
+removed; moving, the estimators take the grade from their own v_u / |v_h| (``grade_coupling``);
+across an outage it is bridged, its error measured on the run's own road (``grade_bridges``).
 """
 
 from __future__ import annotations
@@ -40,23 +23,19 @@ import scipy.linalg
 from scipy import integrate, interpolate, signal
 
 from .measurements import rotate_accelerometer
+from .rules import gap_threshold_s, gaps_after
 
 STANDARD_GRAVITY_MPS2 = 9.80665
 GRADE_SPACING_M = 0.5  # the distance grid the heights are resampled onto
-# Savitzky-Golay window along the road for du/ds, cubic. Grade error against the simulated road (an
-# RTS pass's heights, 300 s): 20 m 1.66e-4 / 2.61e-4 (city seed 2 / paper seed 2), 40 m 1.04e-4 /
-# 1.77e-4, 60 m 2.94e-4 / 7.05e-4: the noise falls until the road's shortest waves (80 m) bend.
-# From the epoch-wise heights, which the restoration uses, 40 m gives 1.55e-4 / 1.97e-4.
+# Savitzky-Golay window along the road for du/ds, cubic: a longer one averages more of the heights'
+# noise away, until the road's shortest waves (80 m in the simulator) bend
 GRADE_WINDOW_M = 40.0
 MIN_GRADE_WINDOW_M = 10.0  # a shorter drive takes half its length (20 s of `paper` moves 40 m)
 STOPPED_SPEED_MPS = 0.2  # below this the distance travelled stops growing (velocity noise is ~1 cm/s)
 # the grade from the heights alone below the first speed, from the state's v_u / |v_h| alone above the
 # second, blended linearly between (``grade_coupling``). Slow, the heights' grade error changes slowly,
 # below the band where GNSS and accelerometer hand over, and a_lf takes it, while v_u's σ of a few mm/s
-# over a small |v_h| is the larger grade error (coupled from 3 m/s, the filter's speed U95 jumped
-# sixfold there on the demo drive); fast, the heights' error falls into that band. RTS speed coverage
-# on `paper` seeds 2 / 3 (900 s): 0.957 / 0.959 coupled from 3 m/s, 0.954 / 0.958 with this blend,
-# whose speed RMS is 0.0014 / 0.0014 km/h against 0.0017 / 0.0013
+# over a small |v_h| is the larger grade error; fast, the heights' error falls into that band
 GRADE_COUPLING_SPEEDS_MPS = (5.0, 15.0)
 SPEED_SMOOTHING_S = 1.0
 MIN_FIT_EPOCHS = 20  # the offsets have 8 unknowns with the start position and velocity
@@ -133,7 +112,7 @@ def smoothed_velocity_enu_mps(t_s: np.ndarray, r_enu_m: np.ndarray, window_s: fl
     dt = float(np.median(np.diff(t_s))) if t_s.size > 1 else 1.0
     window = max(int(round(window_s / dt)) | 1, 5)
     v = np.full(r_enu_m.shape, np.nan)
-    for start, stop in regular_stretches(t_s, 1.5 * dt):
+    for start, stop in regular_stretches(t_s, gap_threshold_s(dt)):
         if stop - start > window:
             v[start:stop] = signal.savgol_filter(r_enu_m[start:stop], window, 2, deriv=1, delta=dt, axis=0)
         elif stop - start > 1:
@@ -155,7 +134,7 @@ def travelled_distance_m(t_s: np.ndarray, r_enu_m: np.ndarray) -> tuple[np.ndarr
     speed[speed < STOPPED_SPEED_MPS] = 0.0
     steps = np.zeros(t_s.size)
     steps[1:] = 0.5 * (speed[1:] + speed[:-1]) * np.diff(t_s)  # trapezoid
-    gaps = np.flatnonzero(np.diff(t_s) > 1.5 * dt) + 1
+    gaps = np.flatnonzero(gaps_after(t_s, dt)) + 1
     # across a gap: the chord, or the ends' mean speed times the gap where that is longer (a U-turn
     # or a curved tunnel comes back near where it began)
     steps[gaps] = np.maximum(np.hypot(*(r_enu_m[gaps, :2] - r_enu_m[gaps - 1, :2]).T),
@@ -383,7 +362,7 @@ def _road_profile(t_s: np.ndarray, r_enu_m: np.ndarray):
     counts = np.diff(np.r_[first, s.size])
     u_mean = np.add.reduceat(r_enu_m[:, 2], first) / counts  # a stop: its heights averaged
     dt = float(np.median(np.diff(t_s)))
-    outages = np.flatnonzero(np.diff(t_s) > 1.5 * dt)  # the epoch before each gap in time
+    outages = np.flatnonzero(gaps_after(t_s, dt))  # the epoch before each gap in time
     return s, speed, s_unique, u_mean, outages, window_m
 
 
@@ -418,9 +397,9 @@ def grade_bridges(t_s: np.ndarray, r_enu_m: np.ndarray, t_first_s: float, t_last
     stretches = _grade_stretches(s_unique, u_mean, s[outages], window_m)
     dt = float(np.median(np.diff(t_s)))
     spans = [(t_s[k], t_s[k + 1], s[k + 1] - s[k], "hermite") for k in outages]
-    if t_s[0] - t_first_s > 1.5 * dt:
+    if t_s[0] - t_first_s > gap_threshold_s(dt):
         spans.insert(0, (t_first_s, t_s[0], speed[0] * (t_s[0] - t_first_s), "hold"))
-    if t_last_s - t_s[-1] > 1.5 * dt:
+    if t_last_s - t_s[-1] > gap_threshold_s(dt):
         spans.append((t_s[-1], t_last_s, speed[-1] * (t_last_s - t_s[-1]), "hold"))
     bridges = []
     for t0, t1, length, kind in spans:
@@ -439,6 +418,9 @@ def grade_force_mps2(grade, mounting_yaw_rad: float) -> np.ndarray:
 
 def grade_coupling(grade, speed_mps, speeds_mps=GRADE_COUPLING_SPEEDS_MPS):
     """How a sample's restored force takes the grade from the state: (gain (n,) 1/s, offset (n,) m/s²).
+
+    Why: the heights' grade error is a force error near the band where GNSS and accelerometer hand
+    over, which no state describes; v_u / v is a state both of them see.
 
     The restoration removed g h(x₀), h(x) = sin(atan x), at the heights' grade x₀. With the true
     grade x = v_u / v (v the horizontal speed), to first order in x - x₀ the forward force that
@@ -521,10 +503,8 @@ def restore(t_s, ax_mps2, ay_mps2, theta_rad, corner_hz: float, mounting_yaw_rad
     Args:
         t_s (n,), ax_mps2, ay_mps2 (n,): samples, times relative to the GNSS epochs' origin.
         theta_rad (n,): θ of eq. (1) at each sample; corner_hz: the coupling's corner (the
-            datasheet's). It is not fitted: an error shape ∫y per axis (``fit_offsets``' extra
-            shapes) lowered the position residual but raised the force's true low-frequency error
-            from 0.005 to 0.009 m/s² on `city` seed 2 (it soaks up the grade's and θ's errors). A
-            corner 5 % off leaves about 0.04 m/s²: it shows as a larger ``residual_rms_m``.
+            datasheet's). It is not fitted: an error shape for it soaks up the grade's and θ's
+            errors instead; a wrong corner shows as a larger ``residual_rms_m``.
         mounting_yaw_rad: sensor x axis from the vehicle's forward axis, CCW.
         gnss_t_s (k,), gnss_enu_m (k, 3): the fixed epoch-wise baselines, in time order.
     Raises:
@@ -542,7 +522,7 @@ def restore(t_s, ax_mps2, ay_mps2, theta_rad, corner_hz: float, mounting_yaw_rad
     since_s = t_s - t_s[0]  # the integral of eq. (R1) starts at the first sample
     force = restore_dc(since_s, y, corner_hz) - grade_force_mps2(grade, mounting_yaw_rad)
     dt = float(np.median(np.diff(t_s)))
-    dropouts = since_s[1:][np.diff(t_s) > 1.5 * dt]  # the first sample after each gap in the samples
+    dropouts = since_s[1:][gaps_after(t_s, dt)]  # the first sample after each gap in the samples
     coefficients, correction, rms = fit_offsets(since_s, force, theta_rad, gnss_t_s[inside] - t_s[0],
                                                 gnss_enu_m[inside, :2], step_times_s=dropouts)
     force -= correction

@@ -38,7 +38,7 @@ def ecef_to_geodetic(ecef_m) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     Bowring's iteration on the reduced latitude (Bowring 1976, two steps reach double precision from
     the Earth's surface to GPS orbit), with the height taken along the normal from the foot point so
     that it does not cancel large terms. Written here rather than taken from pymap3d because
-    pymap3d 3.2's ``ecef2geodetic`` is 35 m off at GPS orbital radius (measured round trip).
+    pymap3d's ``ecef2geodetic`` loses accuracy far from the surface, at GPS orbital radius.
     """
     ecef = np.asarray(ecef_m, dtype=float)
     x, y, z = ecef[..., 0], ecef[..., 1], ecef[..., 2]
@@ -102,10 +102,6 @@ class LocalFrame:
     def enu_vector_from_ecef(self, vec_ecef) -> np.ndarray:
         """Rotate free vectors (velocities, lines of sight) from ECEF into ENU."""
         return np.asarray(vec_ecef, float) @ self.enu_R_ecef.T
-
-    def ecef_vector_from_enu(self, vec_enu) -> np.ndarray:
-        """Rotate free vectors from ENU into ECEF."""
-        return np.asarray(vec_enu, float) @ self.enu_R_ecef
 
 
 def rotation_T(theta_rad) -> np.ndarray:

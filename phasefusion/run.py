@@ -1,7 +1,7 @@
 """Run files: ``run.toml`` → ``Run``, the accelerometer reader, and model-parameter files.
 
-The schema is DESIGN.md's (the README documents it). Paths in a run file are relative to its
-folder. Every problem a user can make is a ``PhasefusionError`` naming the file.
+The schema: docs/design.md, the run file (the README documents it). Paths in a run file are
+relative to its folder. Every problem a user can make is a ``PhasefusionError`` naming the file.
 """
 
 from __future__ import annotations

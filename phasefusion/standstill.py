@@ -3,7 +3,7 @@
 A standstill is found in the GNSS epochs' own baselines, before any model: the preprocessing's
 epoch-wise fixed positions. The estimators give the acceleration random walk its standstill α
 over the intervals of epochs a standstill spans (``StateModel.standstill_rw_ratio``,
-``phasefusion.kalman_baseline.inputs.interval_alpha``), and the process-noise identification reads the
+``phasefusion.problem.interval_alpha``), and the process-noise identification reads the
 driving dynamics from the rest (``phasefusion.tuning``): a structure function averaged over a
 run that stands half the time is half the driving's, and an α fitted to it makes a filter
 overconfident while the vehicle moves.
@@ -14,8 +14,8 @@ from __future__ import annotations
 import numpy as np
 
 from .accel_restore import smoothed_velocity_enu_mps
+from .rules import STANDSTILL_SPEED_MPS, gaps_after
 
-STANDSTILL_SPEED_MPS = 0.1  # eval.metrics' 0.36 km/h
 STANDSTILL_SMOOTHING_S = 1.0  # a second of epochs: the speed to a few mm/s
 STANDSTILL_MARGIN_S = 1.0  # and a second from any motion
 
@@ -35,7 +35,7 @@ def standstill_epochs(t_rel_s: np.ndarray, baseline_enu_m: np.ndarray, interval_
     v = smoothed_velocity_enu_mps(t, np.asarray(baseline_enu_m, float), STANDSTILL_SMOOTHING_S)
     with np.errstate(invalid="ignore"):
         slow = np.linalg.norm(v, axis=1) < STANDSTILL_SPEED_MPS  # NaN (no velocity): not known to stand
-    gap = np.diff(t) > 1.5 * interval_s
+    gap = gaps_after(t, interval_s)
     # the times at which the motion is not known to be nil: fast epochs and both ends of each gap
     unsure = np.sort(np.concatenate([t[~slow], t[:-1][gap], t[1:][gap]]))
     if unsure.size == 0:

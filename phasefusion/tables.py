@@ -1,4 +1,4 @@
-"""Solution and truth tables: the columns of DESIGN.md, Parquet or CSV, validated on the way in and out.
+"""Solution and truth tables: the columns of docs/design.md's tables, Parquet or CSV, validated.
 
 A truth table has ``TRUTH_COLUMNS``; a solution adds one standard deviation ``sd_<column>`` for each
 quantity and a ``status`` per sample (RTKLIB's Q flag in words):
@@ -22,6 +22,7 @@ import pandas as pd
 from .atomic import atomic_path
 from .errors import PhasefusionError
 from .model import ACC, POS, VEL
+from .rules import KMH_PER_MPS
 
 QUANTITY_COLUMNS = (
     "e_m", "n_m", "u_m", "ve_mps", "vn_mps", "vu_mps", "ae_mps2", "an_mps2", "au_mps2", "speed_kmh",
@@ -30,9 +31,8 @@ TRUTH_COLUMNS = ("gps_time_s",) + QUANTITY_COLUMNS
 SD_COLUMNS = tuple(f"sd_{c}" for c in QUANTITY_COLUMNS)
 SOLUTION_COLUMNS = TRUTH_COLUMNS + SD_COLUMNS + ("status",)
 STATUS_VALUES = ("fixed", "float", "coast", "init")
-KMH_PER_MPS = 3.6
-# the speed's σ near a standstill (``horizontal_speed``): chosen on Monte Carlo draws for k = 2
-# coverage of 0.95 at a true standstill, the least overshoot (≤ 0.979) at a few σ
+# the speed's σ near a standstill (``horizontal_speed``): chosen on Monte Carlo draws for the honest
+# k = 2 coverage at a true standstill with the least overshoot a few σ above it
 SPEED_CROSS_GAIN = 2.0
 SPEED_CROSS_SCALE = 2.0
 
@@ -42,15 +42,12 @@ def horizontal_speed(v_enu_mps, P_vel=None):
 
     Far above its σ the speed's error is the velocity's along the direction of motion u:
     σ_∥² = uᵀ P_en u. Near a standstill it is not: |v̂| cannot be negative, and at a true standstill
-    it is Rayleigh-distributed, so σ_∥ covered 86 % of such samples within 2σ. The error across the
-    track, σ_⊥² = tr P_en − σ_∥², then adds its second-order part,
+    it is Rayleigh-distributed, so σ_∥ alone understates its error. The error across the track,
+    σ_⊥² = tr P_en − σ_∥², then adds its second-order part,
 
         σ_s² = σ_∥² + SPEED_CROSS_GAIN σ_⊥² / (1 + ŝ² / (SPEED_CROSS_SCALE σ_⊥²)),
 
-    which fades below 1 % of σ_⊥² beyond ŝ ≈ 20 σ_⊥. Against Monte Carlo draws (isotropic σ,
-    true speed s): k = 2 covers 0.950 at s = 0 and 0.974–0.978 for s/σ from 0.5 to 3, where the
-    linearisation alone gives 0.864 and 0.938–0.966 (``tests/test_tables.py``). Motion along the
-    minor axis of a strongly anisotropic P_en covers more (0.98–0.99 at 1.3:0.6, a few σ up). At
+    which fades below 1 % of σ_⊥² beyond ŝ ≈ 20 σ_⊥ (its coverage: ``tests/test_tables.py``). At
     ŝ = 0 exactly the direction is undefined; u is taken along the minor axis, the larger limit.
     """
     v = np.atleast_2d(np.asarray(v_enu_mps, float))

@@ -2,24 +2,16 @@
 
 State: the baseline r (ENU, m), re-initialised every epoch from the code solution with a 30 m σ
 (kinematic: nothing is assumed of the motion), and one single-difference ambiguity per arc and
-frequency (cycles), constant along the arc. Each epoch is updated with the double differences of
-code and phase on L1 and L2 against the highest satellite,
+frequency (cycles). Each epoch updates it with the double differences against the highest satellite,
 
     λ_f(φ_i - φ_k) = (ρ_i - ρ_k)(r) + λ_f (N_i,f - N_k,f) + ε,   P_i - P_k = (ρ_i - ρ_k)(r) + ε,
 
-with covariance D R Dᵀ (τ cancels). Single-difference ambiguity states let the reference satellite
-change freely; only double differences are ever fixed. After each update the double differences
-of the unfixed arcs (against a fixed reference arc where one exists) go to LAMBDA; a fix is
-accepted when the ratio test passes (≥ 3) and the bootstrapped success rate is ≥ 0.999, else the
-worst-determined ambiguity is dropped and the rest tried (partial fixing). Accepted integers are
-held: applied as constraints, so they carry the next epochs (fix-and-hold), and a new or
-re-started arc is fixed against them. Fixed arcs share a datum (their single-difference values
-differ by integers); a datum ends when no fixed arc is left.
-
-A geometry check guards the held integers: after each update a fixed satellite whose phase
-residual exceeds max(5σ, 5 cm) has slipped (or was wrongly fixed); its arc is split there and the
-epoch is processed again without its old ambiguity (the paper: set the satellite aside, solve
-from the rest, find its new N from that solution).
+with covariance D R Dᵀ (τ cancels; single-difference states let the reference satellite change).
+The unfixed double differences then go to LAMBDA: a fix needs the ratio test (≥ 3) and a
+bootstrapped success rate ≥ 0.999, else the worst-determined ambiguity is dropped and the rest
+tried (partial fixing). Accepted integers are held as constraints (fix-and-hold); fixed arcs share
+a datum (their values differ by integers) until none is left. A held satellite whose residual is
+too large has slipped (``_slipped``): its arc is split and the epoch processed again.
 """
 
 from __future__ import annotations
@@ -300,7 +292,14 @@ def resolve_ambiguities(model: StateModel, epoch, arc, phase_m, code_m, sat_ref_
 
 
 def _slipped(filt, rows, ref, others, phase_m, code_m, sat_ref, sat_rov, var_phase, var_code, arc):
-    """The row of a held satellite whose post-fit phase residual is too large, or None."""
+    """The row of a held satellite whose post-fit phase residual is too large, or None.
+
+    The geometry check that guards the held integers: a fixed satellite whose phase residual
+    exceeds max(RESIDUAL_Z σ, RESIDUAL_FLOOR_M) has slipped (or was wrongly fixed); the caller splits
+    its arc there and processes the epoch again without its old ambiguity (the paper: set the
+    satellite aside, solve from the rest, find its new N from that solution). Where most held
+    satellites disagree, the reference satellite itself moved: its row is returned.
+    """
     H, y, R, _ = _observation(filt, rows, ref, phase_m, code_m, sat_ref, sat_rov, var_phase, var_code, arc)
     n = len(others)
     worst, worst_score, n_bad, n_held = None, 1.0, 0, 0

@@ -1,10 +1,9 @@
 """Between-receiver single differences, with each receiver's geometry at its own true time.
 
-Receivers tag epochs in their own time, milliseconds off GPS time and off each other (the 2005
-GEONET pair: -4 ms and +5 ms). Epochs are paired by the nearest tag (within a tolerance), but
-nothing is rounded: each receiver's true receive time is its tag minus the clock offset of its
-code solution, and the satellite positions and clocks are computed at each receiver's own
-transmit time. So the single difference
+Receivers tag epochs in their own time, milliseconds off GPS time and off each other. Epochs are
+paired by the nearest tag (within a tolerance), but nothing is rounded: each receiver's true
+receive time is its tag minus the clock offset of its code solution, and the satellite positions
+and clocks are computed at each receiver's own transmit time. So the single difference
 
     λ(φ_rov - φ_ref) - λN - Δl + c(δt^s(tx_rov) - δt^s(tx_ref)) = |s_rov - r| - |s_ref| + τ
 
@@ -169,7 +168,7 @@ def troposphere_difference_m(sd: SingleDifferences, height_difference_m, model: 
     the term eq. (5) leaves out: the two antennas see a satellite at elevations that differ by
     up to baseline / R_earth (0.03° for 3 km), so even equal zenith delays T_z map differently,
     T_z (m(el_rov) - m(el_ref)) — up to 1 cm at 15° for 3 km, along the baseline in the position
-    if ignored (found comparing with RTKLIB on the 2005 GEONET pair).
+    if ignored.
     ``model="full"``: Saastamoinen with a standard atmosphere at each antenna, mapped at each
     one's elevation (needs the rover's ellipsoidal heights).
     """

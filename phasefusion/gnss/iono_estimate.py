@@ -1,42 +1,17 @@
 """The differential ionosphere of each single difference, from a thin-shell model fitted to the
 fixed geometry-free combination of the whole run.
 
-The two antennas of a short baseline see the same ionosphere, but not through the same slant:
-a satellite's elevation differs between them by up to baseline / R_earth (0.03° for 3 km), and
-the slant factor of a thin shell changes fast at low elevations, so even a uniform 20 TECU
-ionosphere leaves millimetres in an L1 single difference at 15°, and a horizontal gradient of
-1 mm/km more. Eq. (5) corrects the troposphere for this; nothing corrected the ionosphere, and
-its part that changes with time and differs between L1 and L2 moved the baseline (measured on
-`paper`, 120 s: a bias of 0.6 and 0.9 mm east and north and k=2 coverage of position 0.87 and
-0.80, where the same drive without ionosphere gives 0.96 and 0.97).
-
-Once the ambiguities are fixed, the geometry-free combination measures it (phase advance: the L1
-delay I enters L1 as -I and L2 as -γI, γ = (f1/f2)²):
-
-    (L1 - L2) / (γ - 1) = I + c,    c a constant of the datum (the receivers' L1-L2 offsets),
-
-but with 1/(γ - 1) = 1.5 times the noise of L1 and L2 together, too noisy to subtract epoch by
-epoch. So the standard thin-shell model (the shell at ``SHELL_HEIGHT_M``, the vertical delay a
-plane in the pierce point's horizontal position plus a drift in time),
+The two antennas of a short baseline see a satellite through different slants (elevations differ
+by up to baseline / R_earth, 0.03° for 3 km), and a thin shell's slant factor changes fast at low
+elevations: even a uniform 20 TECU ionosphere leaves millimetres in an L1 single difference at 15°,
+a horizontal gradient of 1 mm/km more, and eq. (5) corrects only the troposphere for this. The
+standard thin-shell model (the shell at ``SHELL_HEIGHT_M``, the vertical delay a plane in the
+pierce point's horizontal position plus a drift in time),
 
     I = M(el_rov) V(p_rov, t) - M(el_ref) V(p_ref, t),   V(p, t) = V0 + g·p + V̇ t,
 
-with M the shell's slant factor and p the pierce points, is linear in (V0, g_e, g_n, V̇) and is
-fitted by weighted least squares to every fixed row of the run, c removed per datum. Four
-numbers from the whole run carry next to no noise into the phases; what the plane does not
-describe (travelling disturbances, scintillation) is left.
-
-The phase sees V0 and V̇ only through the slant factors' small difference between the antennas,
-so on a short run it cannot tell them apart (20 s of `paper`: F = 1.6, not significant, and the
-ionosphere left in biased the smoothed position 0.2-0.3 mm). The reference receiver's own
-geometry-free code measures the absolute slant delay, whole sky at once (``code_prior``); its fit
-is the prior the phase fit is combined with, and with it the estimate is always applied. Without
-code on both frequencies the phase fit is applied only where the data show an ionosphere — the F
-test of the four parameters against none at ``SIGNIFICANCE`` — so a sky without one is not given
-the fit's noise (measured: on the atmosphere-free `model` scenario, 10 s runs, an unconditional
-fit raised the position NEES from 2.9 to 5.5; those runs now say ionosphere = "none"). The
-simulator's ionosphere is of this family, so on simulated drives the fit is near exact; on real
-data it removes the large-scale part.
+with M the slant factor and p the pierce points, is linear in (V0, g_e, g_n, V̇) and is fitted to
+every fixed row of the run (``fit_ionosphere``): four numbers carry next to no noise into the phases.
 """
 
 from __future__ import annotations
@@ -107,13 +82,13 @@ def code_prior(code_ref_m, tgd_m, elevation_ref_rad, azimuth_ref_rad, t_rel_s, v
         (P2 - P1) / (γ - 1) - c·T_GD = M(el) V(p, t) + b_rx,
 
     b_rx the receiver's own inter-frequency code bias, one constant. Its metre-level noise is
-    beaten down by the whole sky of rows: on a 20 s drive V0 to about 0.2 TECU, which the phase
-    alone (through the slant-factor differences of a 3 km baseline only) cannot reach. Real code
-    also carries a constant per satellite that T_GD does not hold (C1 against P1 biases, a static
-    antenna's multipath): their spread σ_b is measured from the per-satellite mean residuals (less
-    what the noise puts there) and its effect on the shell added to the covariance (a consider
-    term), so a sky with such biases gives a weak prior. The noise part is scaled by the
-    within-satellite variance factor where that exceeds one.
+    beaten down by the whole sky of rows, while the phase sees V0 and V̇ only through the slant
+    factors' small difference between the antennas and cannot tell them apart on a short run.
+    Real code also carries a constant per satellite that T_GD does not hold (C1 against P1
+    biases, a static antenna's multipath): their spread σ_b is measured from the per-satellite mean
+    residuals (less what the noise puts there) and its effect on the shell added to the covariance
+    (a consider term), so a sky with such biases gives a weak prior. The noise part is scaled by
+    the within-satellite variance factor where that exceeds one.
 
     Args:
         code_ref_m: (m, 2) P1, P2 of the reference (NaN where absent); tgd_m: (m,) c·T_GD.
@@ -152,6 +127,18 @@ def code_prior(code_ref_m, tgd_m, elevation_ref_rad, azimuth_ref_rad, t_rel_s, v
 def fit_ionosphere(corrected_m: np.ndarray, use: np.ndarray, datum: np.ndarray, var_m2: np.ndarray,
                    design: np.ndarray, prior=None) -> tuple[IonosphereFit | None, np.ndarray]:
     """The shell fitted to the fixed rows and I of every row (m), or (None, zeros) with too few rows.
+
+    With the ambiguities fixed the geometry-free combination measures the ionosphere (phase
+    advance: the L1 delay I enters L1 as -I and L2 as -γI, γ = (f1/f2)²),
+
+        (L1 - L2) / (γ - 1) = I + c,    c a constant of the datum (the receivers' L1-L2 offsets),
+
+    but with 1/(γ - 1) = 1.5 times the noise of L1 and L2 together, too noisy to subtract epoch by
+    epoch: the shell is fitted to it by weighted least squares, c removed per datum. What the plane
+    does not describe (travelling disturbances, scintillation) is left; the simulator's ionosphere
+    is of this family. Without a prior the fit is applied only where the F test of the four
+    parameters against none at ``SIGNIFICANCE`` finds an ionosphere, so a sky without one is not
+    given the fit's noise.
 
     Args:
         corrected_m: (m, 2) L1 and L2 single differences in metres, ambiguities removed.

@@ -5,38 +5,12 @@ vectors z with the smallest squared norms
 
     (L0)  ‖â − z‖²_Q = (â − z)ᵀ Q⁻¹ (â − z)                        (Teunissen 1995)
 
-in three steps (de Jonge & Tiberius 1996; Chang, Yang & Zhou 2005, "MLAMBDA"):
-
-    (L1)  Q = Lᵀ diag(d) L, L unit lower triangular: d_k is the variance of â_k conditioned on
-          â_{k+1..n}; d_n = Q_nn. The search fixes the last ambiguity first.
-    (L2)  reduction: an integer unimodular Z (|det Z| = 1, so Zᵀ maps the integer lattice onto
-          itself) such that Zᵀ Q Z = Lᵀ diag(d) L with every |l_ij| ≤ 1/2 (integer Gauss
-          transformations) and no swap of neighbours k, k+1 that would lower d_{k+1}:
-          d_{k+1} ≤ d_k + l²_{k+1,k} d_{k+1} (permutations). This orders d roughly descending, the
-          large conditional variances first, and makes ẑ = Zᵀ â nearly uncorrelated.
-    (L3)  search in the ẑ space with ‖ẑ − z‖² = Σ_k (z̄_k − z_k)² / d_k, where the conditional
-          estimates are z̄_n = ẑ_n and z̄_k = ẑ_k − Σ_{j>k} l_jk (z̄_j − z_j): depth first from
-          k = n,
-          integers at each level enumerated around z̄_k in zig-zag order (nearest first), the
-          ellipsoid radius χ² shrunk to the worst kept candidate once p are kept.
-    (L4)  back in the original space: ǎ = Z⁻ᵀ ž; the squared norms are unchanged (L0 is invariant).
-
-Integer bootstrapping of the decorrelated problem succeeds with probability (Teunissen 1998)
-
-    (L5)  P_B = Π_k (2Φ(1/(2√d_k)) − 1) = Π_k erf(1/(2√(2 d_k))),
-
-a lower bound of the integer least-squares success rate (Teunissen 1999). Indices are 1-based in
-the formulas, 0-based in the code.
-
-References:
-    de Jonge, P., Tiberius, C. (1996) The LAMBDA method for integer ambiguity estimation:
-        implementation aspects. LGR Series 12, Delft University of Technology.
-    Chang, X.-W., Yang, X., Zhou, T. (2005) MLAMBDA: a modified LAMBDA method for integer
-        least-squares estimation. J. Geodesy 79, 552-565.
-    Teunissen, P.J.G. (1998) Success probability of integer GPS ambiguity rounding and
-        bootstrapping. J. Geodesy 72, 606-612.
-    Ghasemmehdi, A., Agrell, E. (2011) Faster recursions in sphere decoding. IEEE Trans.
-        Inf. Theory 57(6), 3530-3536.
+in steps (L1) Q = Lᵀ diag(d) L (``ldl_decompose``), (L2) the decorrelating reduction
+(``decorrelate``), (L3) the shrinking-ellipsoid search (``search``), (L4) back to the original space
+(``_to_original_space``); (L5) is the bootstrapped success rate (``bootstrap_success_rate``).
+Indices are 1-based in the formulas, 0-based in the code. References: de Jonge & Tiberius (1996),
+LGR Series 12, TU Delft; Chang, Yang & Zhou (2005) "MLAMBDA", J. Geodesy 79, 552-565; Teunissen
+(1998) J. Geodesy 72, 606-612; Ghasemmehdi & Agrell (2011) IEEE Trans. Inf. Theory 57(6), 3530-3536.
 """
 
 from __future__ import annotations
@@ -86,6 +60,9 @@ def _validated_covariance(Q) -> np.ndarray:
 
 def ldl_decompose(Q) -> tuple[np.ndarray, np.ndarray]:
     """Q = Lᵀ diag(d) L with L unit lower triangular (L1), the LAMBDA convention.
+
+    d_k is the variance of â_k conditioned on â_{k+1..n}; d_n = Q_nn: the search fixes the last
+    ambiguity first.
 
     Computed as the Cholesky factor of Q with rows and columns reversed: J Q J = C Cᵀ (J the
     exchange matrix) gives Q = U Uᵀ with U = J C J upper triangular, and U = Lᵀ diag(√d).
@@ -148,6 +125,12 @@ def _permute(L: np.ndarray, d: np.ndarray, Z: np.ndarray, k: int, delta: float) 
 def decorrelate(Q) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The MLAMBDA reduction (L2): integer Gauss transformations and symmetric permutations.
 
+    (L2): an integer unimodular Z (|det Z| = 1, so Zᵀ maps the integer lattice onto itself) such
+    that Zᵀ Q Z = Lᵀ diag(d) L with every |l_ij| ≤ 1/2 (integer Gauss transformations) and no swap
+    of neighbours k, k+1 that would lower d_{k+1}: d_{k+1} ≤ d_k + l²_{k+1,k} d_{k+1}
+    (permutations). This orders d roughly descending, the large conditional variances first, and
+    makes ẑ = Zᵀ â nearly uncorrelated.
+
     Column k is size-reduced only when it may have changed since last reduced (k ≤ k_last, the
     lowest column touched by a permutation); after a swap the sweep restarts at the last pair.
 
@@ -205,6 +188,11 @@ def _validated_search_inputs(z_hat, L, d, n_candidates):
 
 def search(z_hat, L, d, n_candidates: int = 2) -> tuple[np.ndarray, np.ndarray]:
     """Shrinking-ellipsoid depth-first search (L3) for the p best integer vectors.
+
+    (L3): ‖ẑ − z‖² = Σ_k (z̄_k − z_k)² / d_k with the conditional estimates z̄_n = ẑ_n and
+    z̄_k = ẑ_k − Σ_{j>k} l_jk (z̄_j − z_j), searched depth first from k = n, the integers at each
+    level enumerated around z̄_k in zig-zag order (nearest first), the ellipsoid radius χ² shrunk
+    to the worst kept candidate once p are kept.
 
     ``acc[k][j]`` caches Σ_{i≥j} l_ik (z̄_i − z_i) for j > k and is brought up to date only from
     the highest level changed since it was last used (``stale[k]``), so a step down costs O(1)
@@ -269,6 +257,10 @@ def _bootstrap_rate_of(d: np.ndarray) -> float:
 def bootstrap_success_rate(Q) -> float:
     """Success rate P_B (L5) of integer bootstrapping after LAMBDA decorrelation of Q.
 
+    (L5)  P_B = Π_k (2Φ(1/(2√d_k)) − 1) = Π_k erf(1/(2√(2 d_k)))   (Teunissen 1998),
+
+    a lower bound of the integer least-squares success rate (Teunissen 1999).
+
     Args:
         Q: (n, n) symmetric positive-definite ambiguity covariance (cycles²).
     Returns:
@@ -279,7 +271,8 @@ def bootstrap_success_rate(Q) -> float:
 
 
 def _to_original_space(Z: np.ndarray, z: np.ndarray) -> np.ndarray:
-    """ǎ = Z⁻ᵀ ž for each row of z (p, n) (L4), exact in integers and checked."""
+    """ǎ = Z⁻ᵀ ž for each row of z (p, n) (L4), exact in integers and checked; the squared norms
+    are unchanged (L0 is invariant)."""
     a = np.rint(np.linalg.solve(Z.T.astype(float), z.T.astype(float))).astype(np.int64)
     if not np.array_equal(Z.T @ a, z.T):
         raise ArithmeticError("Z⁻ᵀ ž is not integer to float precision: Z is too large")

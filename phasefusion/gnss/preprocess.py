@@ -24,6 +24,7 @@ import scipy.linalg
 from ..errors import PhasefusionError, PhasefusionWarning
 from ..frames import LocalFrame, ecef_to_geodetic
 from ..measurements import shared_phase_variance_scale, undifferenced_variance_m2
+from ..rules import gap_threshold_s, gaps_after
 from ..run import Run
 from .ambiguity import AmbiguityResult, resolve_ambiguities
 from .differences import (WAVELENGTHS_M, PairedEpochs, SingleDifferences, pair_epochs, single_differences,
@@ -318,7 +319,7 @@ def _velocity(times, baseline, interval):
     """Central differences of the epoch-wise baseline, where both neighbours are there and close."""
     velocity = np.full_like(baseline, np.nan)
     dt = times[2:] - times[:-2]
-    ok = dt <= 2 * 1.5 * interval
+    ok = dt <= 2 * gap_threshold_s(interval)  # the two steps together span at most two gap thresholds
     velocity[1:-1][ok] = ((baseline[2:] - baseline[:-2]) / dt[:, None])[ok]
     return velocity
 
@@ -510,7 +511,7 @@ def _epoch_table(paired, sd, baseline, sigma, amb, fixed_used, consider_sd):
 
 def _facts(rover, reference, paired, sd, epochs, slips, detection, enough, no_ephemeris, ref_offset, nav):
     times = paired.rover_time_rel_s
-    gaps = np.flatnonzero(np.diff(rover.epoch_rel_s) > 1.5 * paired.interval_s)
+    gaps = np.flatnonzero(gaps_after(rover.epoch_rel_s, paired.interval_s))
     return {
         "rover_epochs": int(rover.n_epochs), "reference_epochs": int(reference.n_epochs),
         "epochs": int(paired.n), "epochs_used": int(enough.sum()),

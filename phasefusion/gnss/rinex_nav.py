@@ -1,7 +1,6 @@
 """GPS broadcast navigation files: RINEX 2.10/2.11 (type N) and 3.00-3.05 (GPS-only or mixed).
 
-Layouts, read by plain column slicing (RINEX 2.11 tables A3/A4; RINEX 3.04 GNSS navigation
-message header and GPS data record tables):
+Layouts, read by column slicing (RINEX 2.11 tables A3/A4; RINEX 3.04 navigation header and GPS tables):
 
 - header records carry their label in columns 61-80: ``ION ALPHA`` / ``ION BETA`` (2X,4D12.4,
   RINEX 2), ``IONOSPHERIC CORR`` GPSA / GPSB (A4,1X,4D12.4, RINEX 3), ``LEAP SECONDS`` (I6);
@@ -11,9 +10,8 @@ message header and GPS data record tables):
   follow, ``3X,4D19.12`` (RINEX 2) or ``4X,4D19.12`` (RINEX 3).
 
 A record starts on any line whose first three columns are not blank (continuation lines are
-indented), so records of other systems are skipped whatever their length (GLONASS and SBAS 4
-lines, GLONASS 5 from 3.05 on, Galileo, BeiDou, QZSS, IRNSS 8). Blank fields read as zero (writers
-leave trailing spares out); D and E exponents are both read.
+indented), so other systems' records are skipped whatever their length (``MIN_RECORD_LINES``).
+Blank fields read as zero (writers leave trailing spares out); D and E exponents are both read.
 """
 
 from __future__ import annotations

@@ -1,12 +1,8 @@
 """RINEX 2.10-3.05 observation files → GPS observations of one receiver, one row per epoch × satellite.
 
-Our own reader rather than a library's: georinex 1.16 takes 3.4 s for a 1 MB file (it builds an
-xarray per epoch; DESIGN.md measured 52.6 s for 17.5 MB), and neither it nor cssrlib reports the
-line number of a garbled record, which a user needs. This one slices fixed columns and reads a
-12 MB file in about 2 s (bench/gnss.py).
-
-Signals: per frequency the first observation code present on a satellite, in this order
-(RINEX 3 codes; RINEX 2 codes in brackets):
+Our own reader, slicing fixed columns: it names the line of a garbled record, which a user needs
+and neither georinex nor cssrlib reports, and is much faster than georinex (an xarray per epoch).
+Signals: per frequency the first observation code a satellite has, in this order (RINEX 2 in brackets):
 
     L1 phase  L1C L1W L1P L1X L1S L1L L1Y L1M       (L1)
     L1 code   C1C C1W C1P C1X C1S C1L C1Y C1M       (C1, P1)

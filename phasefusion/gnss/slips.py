@@ -1,27 +1,17 @@
-"""Cycle slips in the single differences: loss-of-lock flags, gaps, and the geometry-free step test.
+"""Cycle slips in the single differences: loss-of-lock flags, gaps, and two step tests.
 
 The paper's eq. (6) flags a satellite when the geometry-free combination λ1φ1 - λ2φ2 of its single
 difference changes between adjacent epochs by Ψ = 3 mm or more, enough for the hardest small slip,
-9 cycles on L1 with 7 on L2 (λ1·9 - λ2·7 = 3.17 mm). Epoch to epoch, that only works where the
-noise of the change is far below 3 mm and the ionosphere is still. Post-processing can look both
-ways, so the test here is eq. (6) generalised: the jump J at each epoch boundary is the difference
-of two straight lines fitted to W epochs on either side (the lines take the ionosphere's rate, so
-the sampling interval and the ionospheric drift no longer matter), and it is a slip where
+9 cycles on L1 with 7 on L2 (λ1·9 - λ2·7 = 3.17 mm), if the noise is far below 3 mm and the
+ionosphere still. Post-processing can look both ways, so the jump J at each epoch boundary is the
+difference of two straight lines fitted to W epochs on either side (they take the ionosphere's
+rate), and it is a slip where
 
     |J| ≥ max(z σ_J, Ψ / 2)
 
-with σ_J from the noise measured in the data (robust second differences) and W chosen per arc so
-that σ_J ≤ 3.17 mm / (z + 2.5): a 9/7 slip then stands 7.5 σ out. With W = 1 and no lines this is
-eq. (6) itself. A slip splits the arc and both parts are tested again (several slips in one arc).
-
-Before it, a geometric test finds every slip that moves L1 or L2 by a cycle or more, the 9/7 one
-included (1.7 m on L1): time-differenced carrier phase. Between adjacent epochs the single
-differences of all satellites change by the rover's displacement along each line of sight plus a
-common clock change; a least-squares fit of those four unknowns per frequency pair leaves a slipped
-satellite as an outlier of λ·ΔN, which also sizes the slip. It needs five clean satellites; the
-geometry-free test does not (and catches what moves the two frequencies alike, e.g. 77/60 cycles,
-only if the ionosphere-free combination also changes: such a slip of both frequencies in the
-ratio of their wavelengths is invisible to both tests, as to any test without a trajectory).
+with σ_J from the data's own noise and W chosen per arc so that σ_J ≤ 3.17 mm / (z + 2.5): a 9/7
+slip then stands 7.5 σ out (W = 1 without lines is eq. (6) itself). Before it, time-differenced
+carrier phase finds every slip of a cycle or more on L1 or L2 (``tdcp_slips``).
 """
 
 from __future__ import annotations
@@ -31,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..constants import GPS_WAVELENGTHS, WAVELENGTH_L1_M, WAVELENGTH_L2_M
+from ..rules import gap_threshold_s, gaps_after
 
 WAVELENGTHS_M = np.array(GPS_WAVELENGTHS)
 TDCP_Z = 6.0  # outlier threshold in σ of the time-differenced single difference
@@ -42,7 +33,6 @@ SMALLEST_SLIP_M = abs(9 * WAVELENGTH_L1_M - 7 * WAVELENGTH_L2_M)  # 3.17 mm
 Z_THRESHOLD = 5.0
 MIN_WINDOW = 3
 MAX_WINDOW = 400
-GAP_FACTOR = 1.5  # a satellite missing for more than 1.5 intervals starts a new arc
 BLOCK = 200  # epochs per block of the robust noise estimate
 
 
@@ -69,6 +59,13 @@ def tdcp_slips(epoch, prn, phase_m, sat_ref_enu_m, sat_rov_enu_m, approx_enu_m, 
                interval_s):
     """Rows whose L1 or L2 single difference jumps against the other satellites between adjacent epochs.
 
+    This geometric test finds every slip that moves L1 or L2 by a cycle or more, the 9/7 one
+    included (1.7 m on L1), and sizes it. It needs TDCP_MIN_SATS clean satellites; the
+    geometry-free test does not (and catches what moves the two frequencies alike, e.g. 77/60
+    cycles, only if the ionosphere-free combination also changes: such a slip of both frequencies
+    in the ratio of their wavelengths is invisible to both tests, as to any test without a
+    trajectory).
+
     Per epoch pair (k-1, k), with the single-difference range h_j(r) = |s_rov - r| - |s_ref| of each
     epoch's satellite positions, the changes d_f = Δ(λ_f φ_f) - (h_k(r̂) - h_{k-1}(r̂)) (the
     satellites' own motion removed at the approximate position r̂ of epoch k) of every satellite
@@ -91,7 +88,7 @@ def tdcp_slips(epoch, prn, phase_m, sat_ref_enu_m, sat_rov_enu_m, approx_enu_m, 
     starts = np.searchsorted(epoch, np.arange(times_rel_s.size))
     stops = np.searchsorted(epoch, np.arange(times_rel_s.size), side="right")
     for k in range(1, times_rel_s.size):
-        if times_rel_s[k] - times_rel_s[k - 1] > GAP_FACTOR * interval_s:
+        if times_rel_s[k] - times_rel_s[k - 1] > gap_threshold_s(interval_s):
             continue
         now, before = np.arange(starts[k], stops[k]), np.arange(starts[k - 1], stops[k - 1])
         _, i, j = np.intersect1d(prn[now], prn[before], return_indices=True)
@@ -156,6 +153,9 @@ def robust_sigma(g: np.ndarray) -> np.ndarray:
 def step_statistic(t: np.ndarray, g: np.ndarray, window: int):
     """Jump J_b and its unit-noise σ factor at each boundary b (between b-1 and b), lines on both sides.
 
+    Lines, not means: they take the ionosphere's rate, so neither the sampling interval nor the
+    ionospheric drift matters.
+
     Returns (J, factor) of length n (index b; b = 0 and boundaries with fewer than MIN_WINDOW
     points on a side are NaN): σ_J = σ · factor.
     """
@@ -216,6 +216,8 @@ def detect_slips(epoch: np.ndarray, prn: np.ndarray, geometry_free_m: np.ndarray
                  geometric=None) -> SlipDetection:
     """Find slips and arcs in single-difference rows (sorted by epoch, then satellite).
 
+    A slip splits its arc and both parts are tested again, so one arc can hold several slips.
+
     Args:
         epoch, prn: (m,) rows; geometry_free_m: (m,) λ1φ1 - λ2φ2 of each single difference.
         lli: (m,) loss of lock flagged at either receiver.
@@ -233,7 +235,7 @@ def detect_slips(epoch: np.ndarray, prn: np.ndarray, geometry_free_m: np.ndarray
     for sat in np.unique(prn):
         rows = np.flatnonzero(prn == sat)
         t = times_rel_s[epoch[rows]]
-        gap = np.concatenate([[True], np.diff(t) > GAP_FACTOR * interval_s])
+        gap = np.concatenate([[True], gaps_after(t, interval_s)])  # missing for a gap: a new arc
         if power_failure is not None:
             gap |= power_failure[epoch[rows]]
         flagged = lli[rows] & ~gap

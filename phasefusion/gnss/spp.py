@@ -2,11 +2,11 @@
 
 By default L1 code, P1 - c·T_GD, with the broadcast (Klobuchar) ionosphere, as receivers and
 RTKLIB do; with ``dual_frequency`` the ionosphere-free P_IF = (γ P1 - P2)/(γ - 1), γ = (f1/f2)²
-(no T_GD: the broadcast clock refers to it). On the shared 2005 GEONET pair the first is 1.6 m
-from RTKLIB's static answer, the second 4.6 m (C1 is paired with P2 there: the C1-P1 code bias
-goes into the combination 2.5-fold). Saastamoinen troposphere; the model's code elevation
-weighting, times 3 for the combination's noise, with half the Klobuchar delay added as its σ. All epochs are solved at once by batched normal equations (each
-epoch has four unknowns), iterated from the header position or the Earth's centre.
+(no T_GD: the broadcast clock refers to it; where C1 is paired with P2, the C1-P1 code bias goes
+into the combination 2.5-fold). Saastamoinen troposphere; the model's code elevation weighting,
+times 3 for the combination's noise, with half the Klobuchar delay added as its σ. All epochs are
+solved at once by batched normal equations (each epoch has four unknowns), iterated from the
+header position or the Earth's centre.
 """
 
 from __future__ import annotations

@@ -5,14 +5,13 @@ takes the troposphere from a standard atmosphere:
 
     Δl = -Δz χ0 m(el_rov) + T_z (m(el_rov) - m(el_ref)).
 
-The real one differs by a few per cent (pressure, temperature, humidity), and at the 0.1 mm the
-smoother resolves that matters: on `outage` seed 1 (3 km, 300 s) the second term's T_z was 3.5 %
-off, which left the smoother's east and north covering 0.85 and 0.87 of their errors, against 0.94
-and 0.96 with it fitted. So both terms get a scale, (1 + k_h) and (1 + k_z), fitted once per run by
-weighted least squares on the fixed single differences, with each epoch's baseline and one τ per
-frequency as nuisance parameters (eliminated epoch by epoch: a Schur complement), and a prior
-k ~ N(0, TROPOSPHERE_SCALE_PRIOR²) so that a run which cannot tell them (a static one, a short one)
-keeps the standard atmosphere. The troposphere is the same on L1 and L2: the correction moves both.
+The real one differs by a few per cent (pressure, temperature, humidity), which at the 0.1 mm the
+smoother resolves biases the position. So both terms get a scale, (1 + k_h) and (1 + k_z), fitted
+once per run by weighted least squares on the fixed single differences, with each epoch's baseline
+and one τ per frequency as nuisance parameters (eliminated epoch by epoch: a Schur complement), and
+a prior k ~ N(0, TROPOSPHERE_SCALE_PRIOR²) so that a run which cannot tell them (a static one, a
+short one) keeps the standard atmosphere. The troposphere is the same on L1 and L2: the correction
+moves both.
 """
 
 from __future__ import annotations

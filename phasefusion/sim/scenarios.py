@@ -1,20 +1,17 @@
 """The simulator's scenarios: what is driven, and what the GNSS and the sensors suffer meanwhile.
 
-Each scenario turns a seeded generator and a duration into a ``Plan``. Default durations:
+Each scenario turns a seeded generator and a duration into a ``Plan``; default durations in s:
 
-=========  ======  =============================================================================
-scenario   s       what it is
-=========  ======  =============================================================================
-paper      900     the paper's test: to ~100 km/h, freeway cruising with lane changes, hard
-                   braking at an exit, turns, standstills
-crash      60      run-up to 50 km/h and a ~1 g (9.81 m/s² peak) deceleration to a stop
-city       300     ≤ 50 km/h, 90° turns at junctions, stops, crawling: course over ground undefined
-outage     300     a drive with a full rover outage (8 s) and three satellites blocked for 30 s
-slips      300     a drive with cycle slips: 9/7 and 1/1 and 1/0 without flags, flagged ones, one
-                   at the reference receiver
-static     300     both antennas still
-model      30      truth drawn from the estimators' own state model (consistency checks)
-=========  ======  =============================================================================
+=========  ====  =================================================================================
+paper      900   the paper's test: to ~100 km/h, freeway cruising with lane changes, hard braking
+                 at an exit, turns, standstills
+crash      60    run-up to 50 km/h and a ~1 g (9.81 m/s² peak) deceleration to a stop
+city       300   ≤ 50 km/h, 90° turns at junctions, stops, crawling: course over ground undefined
+outage     300   a drive with a full rover outage (8 s) and three satellites blocked for 30 s
+slips      300   cycle slips: 9/7, 1/1 and 1/0 without flags, flagged ones, one at the reference
+static     300   both antennas still
+model      30    truth drawn from the estimators' own state model (consistency checks)
+=========  ====  =================================================================================
 """
 
 from __future__ import annotations
@@ -24,11 +21,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..model import ACC, ACC_LF, POS, VEL, StateModel
+from ..rules import KMH_PER_MPS
 from .accelerometer import AccelerometerModel
 from .observables import Atmosphere, NoiseModel, Slip
 from .trajectory import DriveBuilder, Trajectory
 
-KMH = 1.0 / 3.6
+KMH = 1.0 / KMH_PER_MPS
 MAX_LATERAL_MPS2 = 3.0  # turns are flown no harder than this
 HOME_RADIUS_M = 2_500.0  # routes turn back towards the reference beyond this
 

@@ -28,7 +28,8 @@ from ..errors import PhasefusionError
 from ..frames import LocalFrame, elevation_azimuth_rad, geodetic_to_ecef
 from ..gnss.ephemeris import satellite_position_clock
 from ..gpstime import gps_seconds
-from ..tables import KMH_PER_MPS, TRUTH_COLUMNS, validate_table
+from ..rules import KMH_PER_MPS
+from ..tables import TRUTH_COLUMNS, validate_table
 from .accelerometer import accelerometer_samples
 from .constellation import nominal_constellation
 from .observables import Clock, ReceiverSetup, Slip, simulate_receiver
