@@ -81,7 +81,7 @@ def position_speed(solutions: dict[str, pd.DataFrame], path, truth: pd.DataFrame
     from the batch smoother, without truth) with each estimator's ±2σ band.
 
     Args:
-        solutions: estimator name → solution table (n rows each, DESIGN.md columns).
+        solutions: estimator name → solution table (n rows each, docs/design.md#formats columns).
         path: PNG file to write.
         truth: truth table spanning the solutions, or None.
     """

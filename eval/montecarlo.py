@@ -221,8 +221,7 @@ def environment_kept():
     A LocalCluster's nannies write their workers' environment (``distributed.nanny.pre-spawn-environ``:
     OMP_, MKL_ and OPENBLAS_NUM_THREADS = 1, MALLOC_TRIM_THRESHOLD_) into the calling process's own
     and leave it there. Everything the caller runs afterwards then has one BLAS thread and a malloc
-    that hands memory back at every 64 kB: in the test suite, 20 seeds of `slips` preprocessed
-    after the Monte Carlo tests took 110 s where they took 64 s before them."""
+    that hands memory back at every 64 kB, which slows every later computation in the process."""
     before = dict(os.environ)
     try:
         yield

@@ -1,27 +1,18 @@
 """The same filter, fast: the 1 kHz accelerometer steps compiled with numba.
 
-Between two GNSS epochs every step is a propagation over Δt and a linear accelerometer update. The
-kernel exploits the model's structure instead of multiplying 12 × 12 matrices:
+Between two GNSS epochs every step is a propagation over Δt and a linear accelerometer update; the
+kernels exploit the model's structure instead of multiplying 12 × 12 matrices:
 
-- Φ couples only (r, v, a) of one axis, decays a_lf and keeps τ (eq. 11, 12, 16), so Φ P Φᵀ is a
-  few row and column operations; Q is the closed form of ``StateModel.discretize``, with a_lf's σ
-  and B of the interval of GNSS epochs (``inputs.interval_lf_parameters``) and its α (the standstill's
-  where the vehicle stands: ``inputs.interval_alpha``), constant over a piece;
+- Φ couples only (r, v, a) of one axis, decays a_lf and keeps τ (eq. 11, 12, 16), so Φ P Φᵀ is a few
+  row and column operations; Q is ``StateModel.discretize``'s closed form with the interval's α, B
+  and σ_lf from ``phasefusion.schedule.process_schedule`` (``ProcessSchedule``);
 - H of the accelerometer (eq. 15) picks a_e - a_lf_e and a_n - a_lf_n (plus the grade's coupling
-  times v_u, ``inputs``), so H P is a few sums of rows and the Joseph form
-  P - K(HP) - (HP)ᵀKᵀ + K S Kᵀ costs O(12²).
+  times v_u, ``phasefusion.problem``), so H P is a few row sums and the Joseph form costs O(12²);
+- the single-difference update (eq. 4) builds h, H = [-u, …, 1] and the elevation weights row by
+  row and solves with a Cholesky factor of the m × m innovation covariance.
 
-- the single-difference update (eq. 4) computes h, H = [-u, …, 1] and the elevation weights
-  row by row and solves with a Cholesky factor of the m × m innovation covariance.
-
-Double differences (an option) take the Python path (``filter.gnss_linearization``) for the update;
-their prediction to the epoch is the same compiled ``_propagate``. ``forward_filter_fast`` returns
-the same ``FilterResult`` as the reference ``forward_filter`` (without stored steps) and is
-tested against it.
-
-For the RTS pass (``fast_rts``) the forward pass can keep checkpoints instead of every step: the
-filtered (x, P) entering each piece of the run, a piece being the accelerometer samples up to a GNSS
-epoch and that epoch (split every ``CHUNK_SAMPLES`` samples where GNSS is missing for long).
+Double differences take the Python update (``filter.gnss_linearization``). ``forward_filter_fast``
+returns the reference ``forward_filter``'s ``FilterResult`` (without stored steps), tested against it.
 """
 
 from __future__ import annotations
@@ -281,6 +272,10 @@ def forward_filter_fast(model: StateModel, inputs: EstimationProblem, difference
 def forward_filter_checkpointed(model: StateModel, inputs: EstimationProblem, differences: str = "single",
                                 covariance: str = "marginal", chunk_samples: int = CHUNK_SAMPLES):
     """``forward_filter_fast`` of a run with accelerometers, keeping the checkpoints of the RTS pass.
+
+    For the RTS pass (``fast_rts``) the forward pass keeps checkpoints instead of every step: the
+    filtered (x, P) entering each piece of the run, a piece being the accelerometer samples up to a
+    GNSS epoch and that epoch (split every ``chunk_samples`` samples where GNSS is missing for long).
 
     Returns:
         (FilterResult, Checkpoints): the result is ``forward_filter_fast``'s, bit for bit.

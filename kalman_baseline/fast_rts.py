@@ -2,22 +2,9 @@
 
 ``rts.rts_smooth`` needs every step's Φ, x⁻, P⁻, x, P (gigabytes at 1 kHz for 15 minutes). Here the
 forward pass keeps only checkpoints (``fast.forward_filter_checkpointed``: the filtered state
-entering each piece, a piece being the accelerometer samples up to a GNSS epoch and that epoch).
-The backward pass then takes the pieces from the last to the first and, for each,
-
-1. re-runs the forward filter from its checkpoint over its accelerometer samples with the same
-   compiled kernel (``fast._accel_segment``), so bit for bit the first pass, keeping the piece's
-   x, P, x⁻, P⁻ in buffers allocated once;
-2. predicts to the piece's GNSS epoch (Φ, Q from Δt); the filtered state after that epoch's
-   update is the next checkpoint, so the update is not repeated and double differences need
-   neither H nor a Python call here;
-3. runs the RTS recursion (Rauch, Tung & Striebel 1965) backwards through the piece,
-
-    C_k = P_k Φ_{k+1}ᵀ (P⁻_{k+1})⁻¹                      (a Cholesky solve, not an inverse)
-    x^s_k = x_k + C_k (x^s_{k+1} - x⁻_{k+1})
-    P^s_k = P_k + C_k (P^s_{k+1} - P⁻_{k+1}) C_kᵀ          (its upper triangle, mirrored)
-
-carrying (x^s, x⁻, P^s, P⁻, Δt) of a piece's first step into the piece before it.
+entering each piece, a piece being the accelerometer samples up to a GNSS epoch and that epoch),
+and the backward pass (``rts_backward``) re-runs each piece from its checkpoint, last to first,
+with the same compiled kernel before smoothing through it.
 """
 
 from __future__ import annotations
@@ -187,6 +174,22 @@ def _backward(ck_x, ck_P, ck_t, start, stop, gnss, piece_sigma, piece_rate, piec
 def rts_backward(model: StateModel, inputs: EstimationProblem, forward: FilterResult, checkpoints: Checkpoints,
                  covariance: str = "marginal"):
     """The RTS pass from a checkpointed forward run; smoothed states at every accelerometer sample.
+
+    The pieces are taken from the last to the first; for each, the pass
+
+    1. re-runs the forward filter from its checkpoint over its accelerometer samples with the same
+       compiled kernel (``fast._accel_segment``), so bit for bit the first pass, keeping the piece's
+       x, P, x⁻, P⁻ in buffers allocated once;
+    2. predicts to the piece's GNSS epoch (Φ, Q from Δt); the filtered state after that epoch's
+       update is the next checkpoint, so the update is not repeated and double differences need
+       neither H nor a Python call here;
+    3. runs the RTS recursion (Rauch, Tung & Striebel 1965) backwards through the piece,
+
+        C_k = P_k Φ_{k+1}ᵀ (P⁻_{k+1})⁻¹                      (a Cholesky solve, not an inverse)
+        x^s_k = x_k + C_k (x^s_{k+1} - x⁻_{k+1})
+        P^s_k = P_k + C_k (P^s_{k+1} - P⁻_{k+1}) C_kᵀ          (its upper triangle, mirrored)
+
+    carrying (x^s, x⁻, P^s, P⁻, Δt) of a piece's first step into the piece before it.
 
     Args:
         model, inputs: those of the forward run (``fast.forward_filter_checkpointed``).

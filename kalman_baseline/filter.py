@@ -1,20 +1,17 @@
 """The paper's multi-rate Kalman filter (section 4), plainly written: the reference implementation.
 
-Events in time order: every accelerometer sample (eq. 1, 15; with the road grade's coupling to
-v_u where the inputs carry one) and every GNSS epoch with fixed
+Events in time order (``EstimationProblem.events()``): every accelerometer sample (eq. 1, 15; with
+the road grade's coupling to v_u where the problem carries one) and every GNSS epoch with fixed
 phase differences (eq. 4; single differences with τ in the state, the paper's choice, or double
 differences). Between events the state is propagated with the exact Φ(Δt), Q(Δt) of the shared
-model (eq. 9-16, 18), a_lf's σ that of the interval of GNSS epochs the step lies in
-(``inputs.interval_lf_parameters``: larger where the road's grade is bridged across an outage); each
-measurement updates it in Joseph form (eq. 17),
+model (eq. 9-16, 18) and the interval's α, B, σ_lf (``phasefusion.schedule.process_schedule``);
+each measurement updates it in Joseph form (eq. 17),
 
     x⁻ = Φ x,  P⁻ = Φ P Φᵀ + Q;   K = P⁻Hᵀ(H P⁻ Hᵀ + R)⁻¹;   x = x⁻ + K(z - h(x⁻));
     P = (I - K H) P⁻ (I - K H)ᵀ + K R Kᵀ,
 
 the GNSS model linearised at the prediction (an EKF: the range is nonlinear in the baseline).
-The output is the filtered state at every accelerometer sample (at every GNSS epoch for a
-GNSS-only run). Every step's prediction and linearisation can be kept for the RTS pass and for
-checks against a dense solve.
+The output is the filtered state at every accelerometer sample (every GNSS epoch without them).
 """
 
 from __future__ import annotations
@@ -90,7 +87,8 @@ def forward_filter(model: StateModel, inputs: EstimationProblem, differences: st
         model: the shared state model.
         inputs: rotated accelerometer samples and fixed GNSS epochs.
         differences: "single" (τ estimated, the paper) or "double".
-        keep_steps: keep every step's prediction and linearisation (for RTS and checks).
+        keep_steps: keep every step's prediction and linearisation (for the RTS pass and for
+            checks against a dense solve).
     """
     events = inputs.events()
     schedule = process_schedule(model, inputs)

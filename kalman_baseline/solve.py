@@ -75,7 +75,7 @@ def summary_lines(fr: FilterRun) -> list[str]:
 
 def restoration_line(r: Restoration) -> str:
     """The restored accelerometer in one line: its fitted offset and the fit's position residual
-    (a wrong coupling corner in the run file raises the residual many times: 5 % gave 16×)."""
+    (a wrong coupling corner in the run file raises the residual many times over)."""
     bridged = ""
     if r.bridges:
         worst = max(r.bridges, key=lambda b: b.velocity_sigma_mps)

@@ -2,8 +2,7 @@
 
 The forward filter's prediction errors give the likelihood of all a run's measurements under a
 model (``phasefusion.kalman_baseline.filter.FilterResult.neg2_log_likelihood``, the prediction-error
-decomposition). ``tune`` maximises it over one parameter at a time, in the parameter's logarithm,
-the others held:
+decomposition). ``tune`` maximises it over one parameter at a time, in its logarithm, the others held:
 
 - σ_lf where the autocorrelation of GNSS-only minus accelerometer acceleration cannot see a_lf
   (``lf_sigma_by_likelihood``): its detection limit is then only a bound;
@@ -12,7 +11,6 @@ the others held:
 - the standstill's α over the driving's (``standstill_ratio_by_likelihood``) where the run stands:
   its structure function is the GNSS noise's, flat; and a_lf's σ there over the driving's
   (``standstill_lf_ratio_by_likelihood``), then the driving's σ_lf anew (``driving_lf_sigma_by_likelihood``).
-
 Each search is a bounded Brent search of ``LIKELIHOOD_XATOL``; its evaluations are kept
 (``Profile``) for the plot beside the paper's Fig. 1 analogue.
 """
@@ -94,11 +92,9 @@ def alpha_up_by_likelihood(model: StateModel, inputs) -> Profile:
     The vertical has no accelerometer: α_U alone sets how far the filter lets v_u and u move
     between GNSS epochs, and so their σ. The structure function of the GNSS-only acceleration,
     fitted over 0.5-8 s, reads a road's smooth height profile (waves of 80-120 m: Q̂ rises as τ²,
-    not τ) as a rougher random walk than it is at the 50 ms the filter predicts over: on 20 s of
-    `paper`, 20 seeds each tuned, v_u was covered 0.978 (filter) and 0.995 (batch) within 2σ and the
-    batch's velocity NEES was 2.45 [2.72, 3.29]; with α_U from the likelihood 0.953 and 0.974, NEES
-    2.81 (``phasefusion.eval.montecarlo``). The standstill's α_U is held (its ratio to the driving's is renewed):
-    the search is of the driving's. The horizontal α, which matter little where the accelerometers
+    not τ) as a rougher random walk than it is at the 50 ms the filter predicts over, and v_u's σ
+    comes out too large. The standstill's α_U is held (its ratio to the driving's is renewed): the
+    search is of the driving's. The horizontal α, which matter little where the accelerometers
     measure r̈, stay the structure function's (the paper's method).
     """
     return likelihood_search(model, inputs, lambda m, v: with_driving_alpha_up(model, inputs, v),
@@ -121,12 +117,9 @@ def standstill_ratio_by_likelihood(model: StateModel, inputs, axes=(0, 1, 2)) ->
     the driving's α held.
 
     While the vehicle stands its acceleration is nil, and the random walk of the driving lets v and r
-    wander between GNSS epochs as if it drove; fitted to a run that stands 59 % of the time (20 s of
-    `paper`) one α_U left the filter's v_u covered 0.897 within 2σ while moving, 0.992 standing. Only
-    the intervals of GNSS epochs a standstill spans take the ratio (``phasefusion.problem.interval_alpha``).
-    On `paper` all three axes together come out near 2e-4 (sharply: a tenth of it costs 70 in
-    -2 log L), the horizontal's a_lf still wandering; the vertical alone then goes to the bound, the
-    likelihood flat below about 1e-5 of the driving's: a true standstill.
+    wander between GNSS epochs as if it drove, so one α for both regimes misstates v's σ in each.
+    Only the intervals of GNSS epochs a standstill spans take the ratio (the Regime of
+    ``phasefusion.schedule.process_schedule``).
     """
     axes = tuple(axes)
     start = model.standstill_rw_ratio[axes[0]]
@@ -144,8 +137,8 @@ def lf_sigma_by_likelihood(model: StateModel, inputs) -> Profile:
     """σ_lf below the detection limit (``model.lf_sigma_mps2``) by the likelihood, B held.
 
     Where R̂ cannot see a_lf its detection limit is only a bound, the largest a_lf the data could
-    hide, and taken as the estimate it made the filter's velocity σ too large on short runs (`crash`,
-    60 s: speed covered 0.98-0.99 within 2σ). The likelihood sees what R̂ averages away: over the run,
+    hide, and taken as the estimate it makes the filter's velocity σ too large on short runs. The
+    likelihood sees what R̂ averages away: over the run,
     the GNSS positions against the twice-integrated accelerometer. It is flat along 2Bσ² (a_lf's
     driving noise, which is what the filter feels within 1/B), so B stays at the detection limit's
     and σ alone is searched, in ln σ from the limit down to a ``LF_LIKELIHOOD_SPAN``-th of it.
@@ -159,9 +152,8 @@ def standstill_lf_ratio_by_likelihood(model: StateModel, inputs) -> Profile:
     from the model's ratio a ``LF_REGIME_SPAN`` either way, the driving's σ_lf held.
 
     a_lf is what the restored accelerometer gets wrong at low frequencies; the course θ, the road's
-    grade and the manoeuvres make most of it, and at a standstill none of them acts. One σ_lf by the
-    likelihood of a run that stands 59 % of the time (20 s of `paper`) left the filter's speed
-    covered 0.908 within 2σ while moving (0.952 standing); twice that σ_lf everywhere, 0.989 moving.
+    grade and the manoeuvres make most of it, and at a standstill none of them acts, so one σ_lf
+    for both regimes is too small while moving or too large standing.
     """
     return likelihood_search(model, inputs, lambda m, v: m.replace(standstill_lf_ratio=v),
                              model.standstill_lf_ratio, LF_REGIME_SPAN, LF_REGIME_SPAN)

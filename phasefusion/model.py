@@ -1,6 +1,6 @@
 """The 12-state model both estimators share (paper eq. 8-16), and its exact discretisation.
 
-State x, SI units, ENU axes of the local frame at the reference antenna (DESIGN.md):
+State x, SI units, ENU axes of the local frame at the reference antenna (docs/design.md#state-model):
 
     0-2   r_e, r_n, r_u        baseline reference→rover antenna, m
     3-5   v_e, v_n, v_u        rover velocity, m/s
@@ -43,10 +43,10 @@ class StateModel:
     Process (eq. 12-16):
         accel_rw_psd_m2ps5: α per axis (E, N, U): acceleration random walk, Q_a = α·Δt (eq. 13).
         standstill_rw_ratio: per axis, α while the vehicle stands over α while it drives: over the
-            intervals of GNSS epochs a standstill spans (``phasefusion.problem``) the random walk
+            intervals of GNSS epochs a standstill spans (``phasefusion.schedule.process_schedule``) the random walk
             takes α·ratio. 1 (the default) is one α throughout, the paper's model.
         standstill_lf_ratio: σ_lf while the vehicle stands over σ_lf while it drives, over the same
-            intervals (``phasefusion.problem.interval_lf_parameters``); 1: one σ_lf throughout.
+            intervals (``phasefusion.schedule.process_schedule``); 1: one σ_lf throughout.
         lf_rate_per_s: B, the Gauss-Markov rate; Φ_lf = exp(-BΔt) (eq. 16); 1/B is the time constant.
         lf_sigma_mps2: stationary standard deviation of each low-frequency acceleration.
         clock_rw_psd_m2ps: q_τ, random-walk density of the receiver clock difference.

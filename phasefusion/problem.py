@@ -221,7 +221,7 @@ def estimation_problem(run: Run, pre: Preprocessed, min_speed_mps: float = MIN_S
     baseline = epochs[["e_m", "n_m", "u_m"]].to_numpy(float)
     t_epoch = epochs.t_rel_s.to_numpy(float)
     good = epochs.fixed.to_numpy() & np.isfinite(baseline).all(axis=1)
-    # arrays once, then one slice per epoch: a pandas group per epoch cost 1 ms (18 s for 15 minutes)
+    # arrays once, then one slice per epoch: a pandas group per epoch is far slower on long runs
     epoch = fixed.epoch.to_numpy()
     sat_ref = fixed[["sat_ref_e_m", "sat_ref_n_m", "sat_ref_u_m"]].to_numpy(float)
     sat_rov = fixed[["sat_rov_e_m", "sat_rov_n_m", "sat_rov_u_m"]].to_numpy(float)

@@ -1,37 +1,18 @@
 """Process-noise identification (paper eq. 13-16, Fig. 1), shared by both estimators.
 
-α, the acceleration random walk's density per axis: the structure function of an acceleration
-against lag τ (eq. 14),
+α, the acceleration random walk's density per axis (eq. 13-15): the slope of a weighted line fitted
+to the structure function Q̂(τ) = mean_i (a(i) - a(i + τ))² (eq. 14) of the GNSS-only acceleration
+(the paper's red curve), over the driving only (``driving_acceleration``), from the Savitzky-Golay
+window to the Gauss-Markov time constant 1/B (``identify``). The vertical's α, the
+standstill's α and σ_lf are then chosen by the filter's likelihood (``phasefusion.likelihood``).
+The accelerometers' own structure functions (eq. 1; the green curve) are kept for the plot.
 
-    Q̂(τ) = mean_i (a(i) - a(i + τ))²,
-
-grows as α τ for a random walk (eq. 13), on top of a constant from white measurement noise; α is
-the slope of a weighted straight-line fit. The random walk is the model of r̈ itself (eq. 15), so
-α is fitted to the GNSS-only acceleration (the paper's red curve in Fig. 1) on every axis (the
-vertical's then replaced by the filter's likelihood, ``phasefusion.likelihood``), over
-lags from the Savitzky-Golay window (below it the GNSS-only acceleration is smoothed) to the
-Gauss-Markov time constant 1/B (between eight and sixteen windows): the time scale on which the filter splits
-what the accelerometer measures between r̈ and a_lf, and so the scale on which the random walk has
-to be honest. Vehicle motion is jerk-limited — its Q̂ grows as τ² at short lags and levels off
-after a manoeuvre's length — so a fit at millisecond lags would give an α a hundred times too
-small and an overconfident filter (measured: speed coverage 0.85 instead of 0.95 on `paper`),
-and a fit past the level gives a slope near zero (the vertical axis of `paper`): the fit ends at
-Q̂'s peak, but not before four windows. The mean runs over the driving only
-(``driving_acceleration``): a standstill's samples would add zeros. The standstill has its own α,
-a ratio of the driving's chosen by the likelihood (``likelihood.standstill_ratio_by_likelihood``),
-and so has a_lf's σ (``likelihood.standstill_lf_ratio_by_likelihood``).
-The accelerometers' own structure functions (rotated into East/North, eq. 1; the green curve)
-are kept for the plot; they measure r̈ - a_lf, not r̈.
-
-B and σ_lf, the Gauss-Markov rate and standard deviation (eq. 15-16): the difference between the
-GNSS-only acceleration and the accelerometer (both through the same filter) is a_lf plus noise; its
-autocorrelation R(τ) = σ_lf² e^{-Bτ} at lags τ > 0 is fitted by least squares, the lag-0 value
-(which carries the noise) left out. Where the restoration (``accel_restore``) left an a_lf too small
-for R̂ to see, R̂ gives only a bound (its detection limit) and σ_lf is chosen below it by the
-likelihood of all the run's measurements under the filter (``lf_sigma_by_likelihood``).
-
-The GNSS-only acceleration is the second derivative of the epoch-wise fixed baseline of the
-preprocessing (a Savitzky-Golay filter over ``SAVGOL_WINDOW_S``), which depends on no model.
+B and σ_lf, the Gauss-Markov rate and standard deviation (eq. 15-16): R(τ) = σ_lf² e^{-Bτ} fitted to
+the autocorrelation of GNSS-only minus accelerometer acceleration at lags τ > 0
+(``gauss_markov_parameters``); where a_lf is too small for R̂ to see, R̂ gives only a bound and σ_lf
+is chosen below it by the likelihood (``lf_sigma_by_likelihood``). The GNSS-only acceleration is the
+second derivative of the preprocessing's fixed baseline (a Savitzky-Golay filter over
+``SAVGOL_WINDOW_S``), which depends on no model.
 """
 
 from __future__ import annotations
@@ -193,11 +174,9 @@ def gauss_markov_parameters(lags_s, r, support: int, n: int) -> tuple[float, flo
     √(Σ_|j|<support R̂(j)² / n) (Bartlett); where the fitted R at the first lag used is below twice
     that (an accelerometer whose low frequencies were restored, ``phasefusion.accel_restore``),
     σ² is set to twice the standard error, the largest a_lf the data could hide, and 1/B to the
-    longest lag looked at; ``identify_run`` then takes σ from the likelihood below that bound. (A
-    fixed 1/B of 90 s instead, the longest lag of a 15-minute run, brought `crash` (60 s) from
-    0.98-0.99 smoothed speed coverage to 0.95-0.97 with σ at the limit, but inside the 8 s outage of
-    `outage` seed 13 (40 s) it left the smoother 16.8 cm off, with e / n / speed coverage
-    0.99 / 0.39 / 0.57, against 6.0 cm and 1.00 with a tenth of the run: ``bench/outage_gap.py``.)
+    longest lag looked at (a tenth of the run, ``MAX_GM_LAG_FRACTION``, not a fixed time constant:
+    one too long leaves an outage's bridged grade overconfident); ``identify_run`` then takes σ from
+    the likelihood below that bound.
     """
     min_lag_s = lags_s[support]
     B, var = fit_gauss_markov(lags_s, r, min_lag_s=min_lag_s, max_rate_per_s=1.0 / min_lag_s)
@@ -319,8 +298,7 @@ def identify_run(run, pre: Preprocessed) -> Tuning:
             inputs.accel_xy_mps2[:, 0], inputs.accel_xy_mps2[:, 1], inputs.theta_rad))
     tuning = identify(pre, inputs.accel_t_rel_s, inputs.accel_xy_mps2[:, 0], inputs.accel_xy_mps2[:, 1],
                       inputs.theta_rad, inputs.accel_grade_coupling_per_s, grade_offset)
-    # σ_lf first (with the structure function's α_U), then α_U: searched the other way round on
-    # crash seed 1 they move by 1e-4 and 1 %
+    # σ_lf first (with the structure function's α_U), then α_U: the order barely matters
     if not tuning.lf_detected:
         profile = lf_sigma_by_likelihood(tuning.apply(run.model), inputs)
         lags, r, _ = tuning.autocorrelation
@@ -353,6 +331,15 @@ def identify_run(run, pre: Preprocessed) -> Tuning:
 def identify(pre: Preprocessed, accel_t_rel_s, ax_mps2, ay_mps2, theta_rad, grade_coupling_per_s=None,
              grade_offset_enu_mps2=None) -> Tuning:
     """Identify α (per axis), B, σ_lf, the phase noise and the accelerometer noise of a run.
+
+    α is fitted to the GNSS-only acceleration, the model of r̈ itself (eq. 15), on every axis, over
+    lags from the Savitzky-Golay window (below it that acceleration is smoothed) to 1/B (between
+    ``MAX_ALPHA_LAGS_WINDOWS`` and twice that many windows): the time scale on which the filter
+    splits what the accelerometer measures between r̈ and a_lf, so the one on which the random walk
+    has to be honest. Vehicle motion is jerk-limited (Q̂ grows as τ² at short lags and levels off
+    after a manoeuvre's length), so a fit at millisecond lags would give an α far too small and an
+    overconfident filter, and a fit past the level a slope near zero: the fit ends at Q̂'s peak, but
+    not before ``MIN_ALPHA_LAGS_WINDOWS`` windows.
 
     Args:
         pre: the preprocessed GNSS (its fixed epoch-wise baselines give the GNSS-only acceleration).
@@ -421,9 +408,8 @@ def driving_acceleration(pre: Preprocessed, t_g, a_g, dt_g) -> tuple[np.ndarray,
     """The GNSS-only acceleration (k, 3) with its standing samples NaN, and their share of the finite ones.
 
     The random walk's α is that of the driving dynamics (the paper's section of driving, Fig. 1): a
-    standstill's pairs in eq. (14) add zeros, and a run that stands half the time would halve α
-    (on 20 s of `paper`, 59 % standing, the filter then covered the moving speed 0.90 and v_u 0.90
-    within 2σ). A sample stands where its nearest epoch does (``standstill.standstill_epochs``,
+    standstill's pairs in eq. (14) add zeros, and a run that stands half the time would halve α and
+    leave the moving filter overconfident. A sample stands where its nearest epoch does (``standstill.standstill_epochs``,
     which counts a second around every motion as driving, more than the Savitzky-Golay window's
     reach). A run with fewer than ``MIN_DRIVING_S`` of driving keeps all its samples.
     """

@@ -1,16 +1,16 @@
 """The plain factor graph: one 12-state variable per event (accelerometer sample or GNSS epoch).
 
 Factors, all on the shared model:
-- prior on the first state: the filter's ``initial_state`` (both estimators start alike);
+- prior on the first state: ``EstimationProblem.initial_state()`` (both estimators start alike);
 - process model between consecutive states, x_{k+1} - Φ(Δt) x_k ~ N(0, Q(Δt)) (eq. 9-16), linear,
   so held as a ``JacobianFactor`` inside a ``LinearContainerFactor`` (no Python in the solver);
 - accelerometer (eq. 1, 15), linear, likewise;
 - carrier phase per GNSS epoch, the custom single- or double-difference factor (``factors``).
 
 This shape has a state at every 1 kHz sample: right for short runs and for checking the interval
-graph against, too large for whole drives (DESIGN.md: Python factors inside GTSAM's solvers).
-The batch solution iterates Gauss-Newton by hand (linearise, eliminate in time order with QR,
-retract), as DESIGN.md measured to be far faster than ``GaussNewtonOptimizer`` with Python factors.
+graph against, too large for whole drives. The batch solution iterates Gauss-Newton by hand
+(linearise, eliminate in time order with QR, retract): far faster than ``GaussNewtonOptimizer``
+with Python factors (docs/design.md#why-the-high-rate-factors-stay-out-of-python).
 """
 
 from __future__ import annotations
@@ -148,7 +148,7 @@ def chain_marginals(bayes_net: gtsam.GaussianBayesNet, with_cross: bool = False)
 
     With ``with_cross`` also the neighbours' cross-covariances Cov(x_k, x_{k+1}) = G_k Σ_{k+1}
     (the joint marginal of two neighbours, which the interval recovery needs).
-    (GTSAM's ``Marginals`` answers the same per key, in about 2 ms a key on long chains.)
+    (GTSAM's ``Marginals`` answers the same per key, one key at a time: slow on long chains.)
     """
     conditionals = [bayes_net.at(i) for i in range(bayes_net.size())]
     n = conditionals[-1].R().shape[0]

@@ -3,26 +3,14 @@ event) or over the interval graph (one update per anchor, i.e. per GNSS epoch).
 
 After every update the newest state's estimate and marginal covariance are recorded (the filter's
 view: on the forward filter's own linearisation they are its filtered state and covariance,
-DESIGN.md invariant 2); after the last, the whole smoothed run. QR factorisation, for the same
-conditioning reason as the batch solve (``graph.gauss_newton``).
+invariant 2 of docs/design.md#invariants-the-tests-hold); after the last, the whole smoothed run.
+QR factorisation, for the same conditioning reason as the batch solve (``graph.gauss_newton``).
 
 On the interval graph every factor but the epochs' GNSS factors is linear, and those enter iSAM2
-linearised at their anchor's entry value (``LinearContainerFactor``), so iSAM2 never calls Python,
-and it holds only the last ``LAG_EPOCHS`` anchors, older ones marginalised out (exact: no factor
-reaches them any more). Both measured on this machine (GTSAM 4.3.0 wheel): a Python
-``CustomFactor`` called from inside iSAM2 costs in proportion to the values iSAM2 holds (its
-arguments are converted for the call), and every update walks the whole Bayes tree (it counts the
-tree's nonzeros; GTSAM PR 2800), so updates grew from 0.2 ms to 2.5 ms over 15 minutes, 0.07 ms flat
-with the lag.
-
-Relinearisation is then ours: every ``RELINEARIZE_SKIP`` updates each anchor in the lag whose
-baseline has moved more than ``RELINEARIZE_POS_M`` from its GNSS factor's linearisation point gets
-that factor replaced by one linearised at its estimate. Only the baseline is watched: every other
-state enters linearly, and the range model's curvature is 1/ρ ≤ 1/(2·10⁷ m), so a point 1 cm off
-moves the solution by (1 cm)²/ρ ≈ 5e-12 m. Past the lag (10 s) an anchor's estimate moved by at
-most 0.23 mm more on the 4-minute paper drive. The smoothed run at the end is the whole graph
-with every factor at iSAM2's final linearisation point, solved once: the system iSAM2's full tree
-would back-substitute, and the one whose Bayes net gives every anchor's marginal anyway.
+linearised at their anchor's entry value (``LinearContainerFactor``), so iSAM2 never calls Python
+and holds only the last ``LAG_EPOCHS`` anchors, older ones marginalised out (exact: no factor
+reaches them any more): a Python factor inside iSAM2 costs in proportion to the values it holds,
+and every update walks the whole Bayes tree. Relinearisation is then ours (``isam2_interval``).
 """
 
 from __future__ import annotations
@@ -157,13 +145,18 @@ def isam2_interval(built: IntervalGraph, relinearize: bool = True, lag_epochs: i
     Args:
         built: the interval graph; its initial values are where each anchor enters and where its
             GNSS factor is first linearised.
-        relinearize: relinearise a GNSS factor when its anchor moves by RELINEARIZE_POS_M (module
-            docstring), every RELINEARIZE_SKIP updates and once after the last; without, every
-            factor stays at its entry linearisation, where the newest estimate is exactly the
-            EKF's (given its prediction as entry value).
+        relinearize: every RELINEARIZE_SKIP updates and once after the last, each anchor in the
+            lag whose baseline has moved more than RELINEARIZE_POS_M from its GNSS factor's
+            linearisation point gets that factor replaced by one linearised at its estimate. Only
+            the baseline is watched: every other state enters linearly, and the range model's
+            curvature is 1/ρ ≤ 1/(2·10⁷ m), so a point 1 cm off moves the solution by
+            (1 cm)²/ρ ≈ 5e-12 m. Without, every factor stays at its entry linearisation, where the
+            newest estimate is exactly the EKF's (given its prediction as entry value).
         lag_epochs: anchors iSAM2 holds; older ones are marginalised and no longer relinearised.
     Returns:
-        newest_x, newest_P: (J, 12), (J, 12, 12) of A(j) right after update j; smoothed (J, 12),
+        newest_x, newest_P: (J, 12), (J, 12, 12) of A(j) right after update j; smoothed (J, 12)
+        (the whole graph with every factor at iSAM2's final linearisation point, solved once: the
+        system iSAM2's full tree would back-substitute, whose Bayes net gives every marginal),
         values and graph: the smoothed run and the linear graph it solves; times: (J,) anchor times.
     """
     params = gtsam.ISAM2Params()

@@ -3,17 +3,15 @@ each pair of neighbours joined by one exact linear "accelerometer interval" fact
 
 Between two anchors the process model and every accelerometer sample are linear-Gaussian, so the
 intermediate 1 kHz states can be eliminated exactly, leaving one Gaussian factor on (a, b) and,
-for later, the conditionals that give the 1 kHz states back once (a, b) are solved (DESIGN.md:
-keep the high-rate factors out of Python inside the solver; only the GNSS factors at 20 Hz remain
-custom). Two ways to eliminate, which tests hold equal:
+for later, the conditionals that give the 1 kHz states back once (a, b) are solved: the high-rate
+factors stay out of Python inside the solver, only the 20 Hz GNSS factors remain custom
+(docs/design.md#why-the-high-rate-factors-stay-out-of-python). Two ways, held equal by tests:
 
 - ``"compiled"`` (the default): ``interval_kernels``, a filter conditioned on a per interval in
   numba, writing the factor as a ``JacobianFactor`` on (A(j), A(j+1)); no per-sample GTSAM object;
 - ``"gtsam"`` (the reference): each interval's chain of ``JacobianFactor``s built and its samples
   eliminated by GTSAM with QR (``eliminatePartialSequential``), keeping the Bayes nets.
-
-A GNSS-only run (no accelerometer) is the same graph with every interval empty: the factor is the
-process model across the epoch gap.
+A GNSS-only run (no accelerometer): every interval empty, its factor the process model across the gap.
 """
 
 from __future__ import annotations

@@ -3,34 +3,16 @@ anchors, and every eliminated 1 kHz state's mean and covariance given the anchor
 
 Between anchors a (time t_a) and b the chain a → s_1 → … → s_M → b carries process factors
 s_{i+1} - Φ_i s_i ~ N(0, Q_i) (eq. 9-16) and whitened accelerometer rows h s_i = z_i + v, v ~ N(0, 1)
-(eq. 1, 15). With a held as a parameter, a Kalman filter over s_1..s_M started at s_0 = a exactly
-(P_0 = 0) keeps the filtered state affine in a:
+(eq. 1, 15). ``interval_factors`` eliminates s_1..s_M by a Kalman filter held affine in a (eq. 18);
+``recover_samples`` gives them back by the RTS step conditioned on a. No normal equations are
+formed (they would square the system's ~1e13 condition): rows are only whitened by a Cholesky
+factor or folded by Givens rotations.
 
-    s_i | a, z_1..i ~ N(m_i + K_i a, P_i),   m⁻ = Φ m,  K⁻ = Φ K,  P⁻ = Φ P Φᵀ + Q       (eq. 18)
-    ν = z - h m⁻,  S = h P⁻ hᵀ + 1,  k = P⁻ hᵀ / S:
-    m = m⁻ + k ν,  K = K⁻ - k h K⁻,  P = P⁻ - k S kᵀ
-
-and −log p(z_1..M, b | a) is exactly the interval factor (the chain's conditionals are its factors):
-per accelerometer row the innovation (h K⁻ a - ν)/√S, folded by Givens rotations into an upper
-triangle on a, and for b the prediction L⁻¹(b - K⁻ a - m⁻) with L Lᵀ = Φ P_M Φᵀ + Q. No normal
-equations are formed (they would square the system's ~1e13 condition): rows are only ever whitened
-by a Cholesky factor or folded by rotations.
-
-Recovery is the RTS step conditioned on a (Rauch, Tung & Striebel 1965): with J_i = P_i Φᵀ (P⁻_{i+1})⁻¹,
-G_i = I - J_i Φ, each s_i = A_i a + B_i b + c_i + n_i (n_i independent of a, b; s_{M+1} = b):
-
-    A_i = G_i K_i + J_i A_{i+1},  B_i = J_i B_{i+1},  c_i = G_i m_i + J_i c_{i+1},
-    Ω_i = G_i P_i G_iᵀ + J_i (Q + Ω_{i+1}) J_iᵀ        (Joseph form: symmetric, never negative)
-
-so mean_i = A_i x_a + B_i x_b + c_i and Cov_i = [A_i B_i] C [A_i B_i]ᵀ + Ω_i for the anchors' joint C.
-
-The state splits into groups no factor couples (by the model: E axis with a_lf_e, N with a_lf_n,
-U, τ; found from the sparsity in ``interval_layout``), so each group's chain is run alone at its
-own small size n_g (arrays padded to the largest; loops run over the n_g real states only). A
-restored accelerometer that takes the road's grade from v_u (``phasefusion.problem``) couples
-E, N and U into one group of 11: each sample's row is the group's constant row plus its own
-coefficient on v_u. The
-kernels allocate nothing per sample: every helper writes into a workspace made once per call.
+The state splits into groups no factor couples (E with a_lf_e, N with a_lf_n, U, τ; found from the
+sparsity in ``interval_layout``); each group's chain runs alone at its own size n_g (arrays padded
+to the largest). A grade coupling on v_u (``phasefusion.problem``) joins E, N and U into one group
+of 11, each sample's row the group's constant row plus its own coefficient on v_u. The kernels
+allocate nothing per sample: every helper writes into a workspace made once per call.
 """
 
 from __future__ import annotations
@@ -203,6 +185,17 @@ def _forward(Phi, Q, H, rows, z, cw, vu, first, steps, M, n, fold, Ra, ra, store
 def interval_factors(Phi, Q, H, rows, group_index, z, cw, vu_pos, first, count, step_offset, step_u):
     """Every interval's factor rows on (a, b) in the 12-state layout.
 
+    With a held as a parameter, a Kalman filter over s_1..s_M started at s_0 = a exactly (P_0 = 0)
+    keeps the filtered state affine in a:
+
+        s_i | a, z_1..i ~ N(m_i + K_i a, P_i),   m⁻ = Φ m,  K⁻ = Φ K,  P⁻ = Φ P Φᵀ + Q       (eq. 18)
+        ν = z - h m⁻,  S = h P⁻ hᵀ + 1,  k = P⁻ hᵀ / S:
+        m = m⁻ + k ν,  K = K⁻ - k h K⁻,  P = P⁻ - k S kᵀ
+
+    and −log p(z_1..M, b | a) is exactly the interval factor (the chain's conditionals are its
+    factors): per accelerometer row the innovation (h K⁻ a - ν)/√S, folded by Givens rotations into
+    an upper triangle on a, and for b the prediction L⁻¹(b - K⁻ a - m⁻) with L Lᵀ = Φ P_M Φᵀ + Q.
+
     Args:
         Phi, Q: (G, U, p, p) per state group, per distinct step Δt (padded past the group's size).
         H: (G, h, p) the whitened accelerometer rows on each group's states (in group order);
@@ -303,6 +296,15 @@ def _backward_step(Phi, Q, m, K, P, A_next, B_next, c_next, O_next, A, B, c, O, 
 def recover_samples(Phi, Q, H, rows, group_index, z, cw, vu_pos, first, count, step_offset, step_u,
                     x_anchor, P_anchor, cross, pairs, out_x, out_cov):
     """Means and chosen covariance entries of every eliminated sample, written in place.
+
+    The RTS step conditioned on a (Rauch, Tung & Striebel 1965): with J_i = P_i Φᵀ (P⁻_{i+1})⁻¹,
+    G_i = I - J_i Φ, each s_i = A_i a + B_i b + c_i + n_i (n_i independent of a, b; s_{M+1} = b):
+
+        A_i = G_i K_i + J_i A_{i+1},  B_i = J_i B_{i+1},  c_i = G_i m_i + J_i c_{i+1},
+        Ω_i = G_i P_i G_iᵀ + J_i (Q + Ω_{i+1}) J_iᵀ        (Joseph form: symmetric, never negative)
+
+    so mean_i = A_i x_a + B_i x_b + c_i and Cov_i = [A_i B_i] C [A_i B_i]ᵀ + Ω_i for the anchors'
+    joint C.
 
     Args:
         Phi … step_u: as for ``interval_factors``.

@@ -37,7 +37,7 @@ class SmoothRun:
     """A smoothed run.
 
     Attributes:
-        solution: the solution table (DESIGN.md): every accelerometer sample, or every GNSS epoch
+        solution: the solution table (docs/design.md#formats): every accelerometer sample, or every GNSS epoch
             of a GNSS-only run. iterations: Gauss-Newton iterations (1 for iSAM2).
         solver: "batch" or "isam2"; preprocessed: the GNSS preprocessing it used.
         incremental: with iSAM2, its newest-anchor estimate and covariance after every update.
