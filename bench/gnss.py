@@ -33,7 +33,7 @@ def main():
         for (name, t), (_, t_next) in zip(marks, marks[1:] + [("end", end)]):
             print(f"  {name:<20} {t_next - t:6.2f} s")
         print(f"  {'total':<20} {end - start:6.2f} s; {len(pre.epochs)} epochs, fix ratio "
-              f"{100 * pre.facts['fix_ratio']:.1f} %, {len(pre.slips)} slips")
+              f"{100 * pre.facts.fix_ratio:.1f} %, {len(pre.slips)} slips")
         assert [name for name, _ in marks] == list(STAGES)
 
 

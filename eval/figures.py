@@ -20,6 +20,7 @@ import pandas as pd
 from phasefusion.atomic import atomic_path
 from phasefusion.gnss.preprocess import Preprocessed
 from phasefusion.gnss.qc import write_plots as qc_plots
+from phasefusion.rules import gaps_after
 from phasefusion.tuning import write_plots as tuning_plots
 
 from .metrics import truth_at
@@ -223,14 +224,14 @@ def slips_and_fixes(pre: Preprocessed, path) -> Path:
     m = pre.measurements[pre.measurements.freq == 1]
     epochs = pre.epochs
     t0 = float(epochs.gps_time_s.iloc[0])
-    interval = float(pre.facts.get("interval_s", np.median(np.diff(epochs.gps_time_s)))) if len(epochs) > 1 else 1.0
+    interval = float(pre.facts.interval_s) if len(epochs) > 1 else 1.0
     sats = sorted(m.sat.unique())
     fig, (top, bottom) = plt.subplots(2, 1, figsize=(12, 3 + 0.3 * len(sats)), sharex=True,
                                       gridspec_kw=dict(height_ratios=[max(len(sats), 3), 3]))
     for row, sat in enumerate(sats):
         track = m[m.sat == sat]
         t = track.gps_time_s.to_numpy() - t0
-        gap = np.concatenate([[False], np.diff(t) > 1.5 * interval])
+        gap = np.concatenate([[False], gaps_after(t, interval)])
         segment = np.cumsum(gap)
         for s in np.unique(segment):
             inside = segment == s
@@ -240,10 +241,10 @@ def slips_and_fixes(pre: Preprocessed, path) -> Path:
                                 color="tab:green" if fixed else "tab:gray")
     by_row = {sat: i for i, sat in enumerate(sats)}
     for slip in pre.slips:
-        if slip["sat"] in by_row:
-            top.plot(slip["gps_time_s"] - t0, by_row[slip["sat"]], "x", color="tab:red", ms=9, mew=2)
-            top.annotate(f"{slip['l1_cycles']:+d}/{slip['l2_cycles']:+d}",
-                         (slip["gps_time_s"] - t0, by_row[slip["sat"]]), xytext=(4, 5), textcoords="offset points",
+        if slip.sat in by_row:
+            top.plot(slip.gps_time_s - t0, by_row[slip.sat], "x", color="tab:red", ms=9, mew=2)
+            top.annotate(f"{slip.l1_cycles:+d}/{slip.l2_cycles:+d}",
+                         (slip.gps_time_s - t0, by_row[slip.sat]), xytext=(4, 5), textcoords="offset points",
                          fontsize=7, color="tab:red")
     top.set_yticks(range(len(sats)), labels=sats)
     top.set_ylim(-0.7, len(sats) - 0.3)

@@ -117,9 +117,9 @@ def _scratch_root() -> str | None:
 
 def _facts(meta: dict, pre, samples: int, options) -> dict:
     facts = pre.facts
-    return {"phasefusion_version": __version__, "samples": samples, "gnss_epochs": int(facts["epochs"]),
-            "gnss_epochs_used": int(facts["epochs_used"]), "satellites": len(facts["satellites"]),
-            "fix_ratio": float(facts["fix_ratio"]), "slips_found": len(facts["slips"]),
+    return {"phasefusion_version": __version__, "samples": samples, "gnss_epochs": int(facts.epochs),
+            "gnss_epochs_used": int(facts.epochs_used), "satellites": len(facts.satellites),
+            "fix_ratio": float(facts.fix_ratio), "slips_found": len(facts.slips),
             "slips_injected": len(meta["slips"]), "troposphere": options.troposphere,
             "ionosphere": options.ionosphere,
             "gnss_rate_hz": float(meta["gnss_rate_hz"]), "t0_gps_s": float(meta["t0_gps_s"])}

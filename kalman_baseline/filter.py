@@ -30,6 +30,30 @@ from phasefusion.schedule import process_schedule
 STATUS_INIT, STATUS_FIXED, STATUS_COAST = "init", "fixed", "coast"
 
 
+@dataclass(frozen=True)
+class FilterStep:
+    """One event of the forward pass, kept for the RTS pass and the dense checks.
+
+    Attributes:
+        t: the event's time, s (relative); Phi, Q: (12, 12) the propagation to it (eq. 9-16, 18).
+        x_pred (12,), P_pred (12, 12): the prediction; x, P: after the update (eq. 17).
+        output: the event's row of the output, or -1.
+        H (m, 12), z_lin (m,) = z - h(x̄) + H x̄, R (m, m): the measurement, linearised at x̄ = x_pred.
+    """
+
+    t: float
+    Phi: np.ndarray
+    x_pred: np.ndarray
+    P_pred: np.ndarray
+    x: np.ndarray
+    P: np.ndarray
+    output: int = -1
+    Q: np.ndarray | None = None
+    H: np.ndarray | None = None
+    z_lin: np.ndarray | None = None
+    R: np.ndarray | None = None
+
+
 @dataclass
 class FilterResult:
     """Forward-filter output.
@@ -40,7 +64,7 @@ class FilterResult:
         neg2_log_likelihood: -2 log p(all measurements | model) by the prediction-error
             decomposition, Σ yᵀS⁻¹y + log det(2πS) over every update, accelerometer and GNSS
             (``tuning`` chooses a_lf's σ by it where the autocorrelation cannot see a_lf).
-        steps: when kept, one dict per event in time order: t, Phi, Q, x_pred, P_pred, x, P, and
+        steps: when kept, one ``FilterStep`` per event in time order; t, Phi, Q, x_pred, P_pred, x, P, and
             for measurement events H, z_lin (z - h(x̄) + H x̄), R; output: index of the output row.
     """
 
@@ -51,7 +75,7 @@ class FilterResult:
     gnss_t_rel_s: np.ndarray
     nis: np.ndarray
     nis_dof: np.ndarray
-    steps: list = field(default_factory=list)
+    steps: list[FilterStep] = field(default_factory=list)
     neg2_log_likelihood: float = float("nan")
 
 
@@ -128,8 +152,8 @@ def forward_filter(model: StateModel, inputs: EstimationProblem, differences: st
             else:
                 out_status.append(STATUS_FIXED)
         if keep_steps:
-            steps.append(dict(t=t, Phi=Phi, Q=Q, x_pred=x_pred, P_pred=P_pred, x=x, P=P, H=H, z_lin=z_lin, R=R,
-                              output=len(out_t) - 1 if is_output else -1))
+            steps.append(FilterStep(t=t, Phi=Phi, Q=Q, x_pred=x_pred, P_pred=P_pred, x=x, P=P, H=H, z_lin=z_lin, R=R,
+                                    output=len(out_t) - 1 if is_output else -1))
         t_prev = t
     return FilterResult(np.array(out_t), np.array(out_x), np.array(out_P), np.array(out_status),
                         np.array(gnss_t), np.array(nis), np.array(nis_dof), steps, neg2_log_likelihood)

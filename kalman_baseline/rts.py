@@ -27,18 +27,18 @@ def rts_smooth(result: FilterResult, every_step: bool = False):
     steps = result.steps
     if not steps:
         raise ValueError("the forward run kept no steps: run forward_filter(..., keep_steps=True)")
-    xs, Ps = steps[-1]["x"], steps[-1]["P"]
+    xs, Ps = steps[-1].x, steps[-1].P
     n_out = len(steps) if every_step else result.x.shape[0]
     x_out = np.empty((n_out, xs.size))
     P_out = np.empty((n_out, xs.size, xs.size))
-    row = (lambda k: k) if every_step else (lambda k: steps[k]["output"])
+    row = (lambda k: k) if every_step else (lambda k: steps[k].output)
     if row(len(steps) - 1) >= 0:
         x_out[row(len(steps) - 1)], P_out[row(len(steps) - 1)] = xs, Ps
     for k in range(len(steps) - 2, -1, -1):
         step, nxt = steps[k], steps[k + 1]
-        C = np.linalg.solve(nxt["P_pred"], nxt["Phi"] @ step["P"]).T  # C = P Φᵀ (P⁻)⁻¹
-        xs = step["x"] + C @ (xs - nxt["x_pred"])
-        Ps = step["P"] + C @ (Ps - nxt["P_pred"]) @ C.T
+        C = np.linalg.solve(nxt.P_pred, nxt.Phi @ step.P).T  # C = P Φᵀ (P⁻)⁻¹
+        xs = step.x + C @ (xs - nxt.x_pred)
+        Ps = step.P + C @ (Ps - nxt.P_pred) @ C.T
         Ps = 0.5 * (Ps + Ps.T)
         if row(k) >= 0:
             x_out[row(k)], P_out[row(k)] = xs, Ps

@@ -263,7 +263,7 @@ def estimation_problem(run: Run, pre: Preprocessed, min_speed_mps: float = MIN_S
     bridge_sigma = bridge_rate = None
     if restored is not None:
         bridge_sigma, bridge_rate = bridges_by_interval(np.array([e.t_rel_s for e in gnss]), restored.bridges)
-    return EstimationProblem(pre.t0_s, accel_t, accel_enu, theta, tuple(gnss), float(pre.facts["interval_s"]),
+    return EstimationProblem(pre.t0_s, accel_t, accel_enu, theta, tuple(gnss), float(pre.facts.interval_s),
                         accel_xy, restored, bridge_sigma, bridge_rate, coupling)
 
 

@@ -417,7 +417,7 @@ def driving_acceleration(pre: Preprocessed, t_g, a_g, dt_g) -> tuple[np.ndarray,
     t_e = epochs.t_rel_s.to_numpy(float)
     if t_e.size < 2:
         return a_g, 0.0
-    standing_e = standstill_epochs(t_e, epochs[["e_m", "n_m", "u_m"]].to_numpy(float), float(pre.facts["interval_s"]))
+    standing_e = standstill_epochs(t_e, epochs[["e_m", "n_m", "u_m"]].to_numpy(float), float(pre.facts.interval_s))
     nearest = np.clip(np.searchsorted(t_e, t_g), 1, max(t_e.size - 1, 1))
     nearest = np.where(np.abs(t_e[nearest - 1] - t_g) <= np.abs(t_e[nearest] - t_g), nearest - 1, nearest)
     finite = np.isfinite(a_g).all(axis=1)

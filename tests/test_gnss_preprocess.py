@@ -26,7 +26,7 @@ def _check_run(result, meta, folder):
     """Assert every issue-4 property on one simulated run; returns the preprocessed result."""
     pre = preprocess(load_run(result.run_toml))
     t0 = meta["t0_gps_s"]
-    found = {(s["sat"], round(s["gps_time_s"] - t0, 2)): (s["l1_cycles"], s["l2_cycles"]) for s in pre.slips}
+    found = {(s.sat, round(s.gps_time_s - t0, 2)): (s.l1_cycles, s.l2_cycles) for s in pre.slips}
     expected = {}
     for s in meta["slips"]:
         sign = 1 if s["receiver"] == "rover" else -1
@@ -118,10 +118,10 @@ def test_the_standard_atmospheres_zenith_delay_is_fitted_to_the_real_one(tmp_pat
 
     result, meta, folder = simulated(tmp_path_factory, "outage", 1, duration_s=300.0)
     pre = preprocess(load_run(result.run_toml))
-    fit = pre.facts["troposphere_fit"]
+    fit = pre.facts.troposphere_fit
     air, frame = json.loads((folder / "meta.json").read_text())["atmosphere"], pre.frame
     standard = sum(saastamoinen_zenith_m(frame.lat_rad, frame.h_m, *standard_atmosphere(frame.h_m)))
     real = sum(saastamoinen_zenith_m(frame.lat_rad, frame.h_m, *standard_atmosphere(
         frame.h_m, air["relative_humidity"], air["pressure_offset_hpa"], air["temperature_offset_k"])))
-    assert fit["zenith_sigma"] < MAX_ZENITH_SCALE_SIGMA
-    assert abs(fit["zenith_scale"] - (real / standard - 1.0)) < Z_SCALE * fit["zenith_sigma"]
+    assert fit.zenith_sigma < MAX_ZENITH_SCALE_SIGMA
+    assert abs(fit.zenith_scale - (real / standard - 1.0)) < Z_SCALE * fit.zenith_sigma

@@ -62,7 +62,7 @@ def test_epoch_wise_fixed_baseline_against_rtklib_static(run):
     error = np.linalg.norm(error_enu, axis=1)
     sigma = pre.epochs[["sd_e_m", "sd_n_m", "sd_u_m"]].to_numpy()
     precise = np.linalg.norm(sigma, axis=1) <= BASELINE_TOLERANCE_M
-    assert pre.facts["fix_ratio"] >= MIN_FIX_RATIO
+    assert pre.facts.fix_ratio >= MIN_FIX_RATIO
     assert precise.mean() >= 0.9
     assert np.mean(error[precise] < BASELINE_TOLERANCE_M) >= MIN_SHARE_WITHIN
     assert np.all(np.abs(error_enu[~precise]) <= 3 * sigma[~precise])  # the weak epochs say so
@@ -71,7 +71,7 @@ def test_epoch_wise_fixed_baseline_against_rtklib_static(run):
     # keeps ~2 mm, from RTKLIB's own a-priori height and χ0 (wet part) differences
     assert np.abs(mean[:2]).max() < MAX_HORIZONTAL_OFFSET_M and abs(mean[2]) < MAX_VERTICAL_OFFSET_M
     # the receivers' millisecond time tags were found (the files tag 00:59:30.005 and 00:59:29.996)
-    offsets = pre.facts["time_tag_offsets_ms"]
+    offsets = pre.facts.time_tag_offsets_ms
     assert offsets["rover"][1] == pytest.approx(4.73, abs=0.05)
     assert offsets["reference"][0] == pytest.approx(-4.06, abs=0.05)
 

@@ -150,11 +150,11 @@ def test_code_prior_recovers_the_shell_and_its_covariance_is_honest():
 def test_on_a_short_drive_the_code_prior_gives_the_shell_the_phase_alone_cannot(tmp_path_factory):
     result, meta, folder = simulated(tmp_path_factory, "paper", 0, duration_s=20.0)
     run = load_run(result.run_toml)
-    fit = preprocess(run).facts["ionosphere"]
+    fit = preprocess(run).facts.ionosphere
     per_tecu_m = IONO_K / FREQ_L1_HZ**2
     atmos = meta["atmosphere"]
-    assert fit["code_prior"] and fit["applied"]
-    assert fit["f_statistic"] < 5.0  # the phase alone: nothing significant in 20 s
-    assert abs(fit["vertical_m"] - per_tecu_m * atmos["vtec_tecu"]) < ATOL_V0_SHORT_M
+    assert fit.code_prior and fit.applied
+    assert fit.f_statistic < 5.0  # the phase alone: nothing significant in 20 s
+    assert abs(fit.vertical_m - per_tecu_m * atmos["vtec_tecu"]) < ATOL_V0_SHORT_M
     gradient = per_tecu_m * np.array(atmos["vtec_gradient_tecu_per_km"]) * 1e-3
-    assert np.max(np.abs(np.array([fit["gradient_e"], fit["gradient_n"]]) - gradient)) < ATOL_GRADIENT_SHORT
+    assert np.max(np.abs(np.array([fit.gradient_e, fit.gradient_n]) - gradient)) < ATOL_GRADIENT_SHORT

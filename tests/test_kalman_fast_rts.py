@@ -8,7 +8,7 @@ import pytest
 
 from phasefusion.kalman_baseline.fast import _propagate, filter_parameters, forward_filter_checkpointed
 from phasefusion.kalman_baseline.fast_rts import marginal_covariance, rts_backward, rts_smooth_fast
-from phasefusion.kalman_baseline.filter import FilterResult, forward_filter
+from phasefusion.kalman_baseline.filter import FilterResult, FilterStep, forward_filter
 from phasefusion.problem import EstimationProblem, estimation_problem
 from phasefusion.schedule import process_schedule
 from phasefusion.kalman_baseline.rts import rts_smooth
@@ -75,7 +75,7 @@ def _compiled_steps(model, inputs, forward, checkpoints) -> FilterResult:
     def step(t, dt, x_prev, P_prev, x, P, output):
         x_pred, P_pred = x_prev.copy(), P_prev.copy()
         _propagate(x_pred, P_pred, dt, *params)
-        steps.append(dict(t=t, Phi=model.discretize(dt)[0], x_pred=x_pred, P_pred=P_pred, x=x, P=P, output=output))
+        steps.append(FilterStep(t=t, Phi=model.discretize(dt)[0], x_pred=x_pred, P_pred=P_pred, x=x, P=P, output=output))
 
     ck = checkpoints
     x, P, t = ck.x[0], ck.P[0], ck.t_rel_s[0]

@@ -65,8 +65,8 @@ def _dense_system(result, x0, P0):
     block([(0, np.eye(N_STATES))], x0, P0)  # the prior at the first step (its Φ is the identity)
     for k, step in enumerate(steps):
         if k > 0:
-            block([(k, np.eye(N_STATES)), (k - 1, -step["Phi"])], np.zeros(N_STATES), step["Q"])
-        block([(k, step["H"])], step["z_lin"], step["R"])
+            block([(k, np.eye(N_STATES)), (k - 1, -step.Phi)], np.zeros(N_STATES), step.Q)
+        block([(k, step.H)], step.z_lin, step.R)
     return np.vstack(rows), np.concatenate(rhs)
 
 
@@ -83,19 +83,19 @@ def _joint_density(result, x0, P0):
             mean[0], C[here, here] = x0, P0
             continue
         before = slice((k - 1) * N_STATES, k * N_STATES)
-        mean[k] = step["Phi"] @ mean[k - 1]
-        C[here, :k * N_STATES] = step["Phi"] @ C[before, :k * N_STATES]  # cov(x_k, x_j), j < k
+        mean[k] = step.Phi @ mean[k - 1]
+        C[here, :k * N_STATES] = step.Phi @ C[before, :k * N_STATES]  # cov(x_k, x_j), j < k
         C[:k * N_STATES, here] = C[here, :k * N_STATES].T
-        C[here, here] = step["Phi"] @ C[before, before] @ step["Phi"].T + step["Q"]
-    rows = [step["H"].shape[0] for step in steps]
+        C[here, here] = step.Phi @ C[before, before] @ step.Phi.T + step.Q
+    rows = [step.H.shape[0] for step in steps]
     H = np.zeros((sum(rows), K * N_STATES))
     R = np.zeros((sum(rows), sum(rows)))
     offsets = np.concatenate([[0], np.cumsum(rows)])
     for k, step in enumerate(steps):
         r = slice(offsets[k], offsets[k + 1])
-        H[r, k * N_STATES:(k + 1) * N_STATES] = step["H"]
-        R[r, r] = step["R"]
-    residual = np.concatenate([step["z_lin"] for step in steps]) - H @ mean.reshape(-1)
+        H[r, k * N_STATES:(k + 1) * N_STATES] = step.H
+        R[r, r] = step.R
+    residual = np.concatenate([step.z_lin for step in steps]) - H @ mean.reshape(-1)
     S = H @ C @ H.T + R
     return float(residual @ np.linalg.solve(S, residual) + np.linalg.slogdet(2.0 * np.pi * S)[1])
 
@@ -135,7 +135,7 @@ def test_rts_equals_the_dense_solve(short_drive, start_s, stop_s, factor):
     assert len(window.gnss) >= 2
     result = forward_filter(run.model, window, keep_steps=True)
     xs, Ps = rts_smooth(result, every_step=True)
-    x0, P0 = window.initial_state(run.model, result.steps[0]["t"])
+    x0, P0 = window.initial_state(run.model, result.steps[0].t)
     A, b = _dense_system(result, x0, P0)
     delta, cov = _dense_correction(A, b, xs.reshape(-1))
     delta = delta.reshape(-1, N_STATES)
@@ -158,7 +158,7 @@ def test_log_likelihood_is_the_measurements_joint_density(short_drive, start_s, 
     if not accelerometer:
         window = EstimationProblem(window.t0_s, None, None, None, window.gnss, window.gnss_interval_s)
     result = forward_filter(run.model, window, differences, keep_steps=True)
-    x0, P0 = window.initial_state(run.model, result.steps[0]["t"])
+    x0, P0 = window.initial_state(run.model, result.steps[0].t)
     assert abs(result.neg2_log_likelihood - _joint_density(result, x0, P0)) < ATOL_LIKELIHOOD
 
 

@@ -28,9 +28,9 @@ def window(request, short_drive):  # noqa: F811
 def test_newest_state_is_the_forward_filter(window):
     model, inputs = window
     forward = forward_filter(model, inputs, keep_steps=True)
-    x_pred = np.array([s["x_pred"] for s in forward.steps])  # the EKF's linearisation points
-    x_filt = np.array([s["x"] for s in forward.steps])
-    P_filt = np.array([s["P"] for s in forward.steps])
+    x_pred = np.array([s.x_pred for s in forward.steps])  # the EKF's linearisation points
+    x_filt = np.array([s.x for s in forward.steps])
+    P_filt = np.array([s.P for s in forward.steps])
     result = isam2_run(model, inputs, x_pred, relinearize=False)
     assert np.abs(result.newest_x[:, POS] - x_filt[:, POS]).max() < ATOL_MEAN_M
     scale = np.sqrt(np.einsum("kii->ki", P_filt))
@@ -47,7 +47,7 @@ def test_final_isam2_estimate_is_the_batch_solution(window):
     xs, _ = rts_smooth(forward, every_step=True)
     built = build_event_graph(model, inputs, initial_states=xs)
     batch = states(gauss_newton(built.graph, built.initial)[0], xs.shape[0])
-    result = isam2_run(model, inputs, np.array([s["x_pred"] for s in forward.steps]), relinearize=True)
+    result = isam2_run(model, inputs, np.array([s.x_pred for s in forward.steps]), relinearize=True)
     # states that moved less than the relinearisation threshold (1e-3) keep their linearisation
     assert np.abs(result.smoothed[:, POS] - batch[:, POS]).max() < ATOL_RELINEARISED_M
 
@@ -68,16 +68,16 @@ def test_interval_graph_newest_anchor_is_the_forward_filter(short_drive, start_s
     run, pre, inputs, folder = short_drive
     model, window = run.model, inputs.window(start_s, start_s + 1.5)
     forward = forward_filter(model, window, keep_steps=True)
-    times = np.array([s["t"] for s in forward.steps])
+    times = np.array([s.t for s in forward.steps])
     anchor_times = interval_layout(window).anchor_times
     # the last step at each anchor's time: its GNSS update if it has one (the filter takes a sample
     # at the same instant first, as the interval graph holds it on the anchor)
     at = np.searchsorted(times, anchor_times + 1e-9, side="right") - 1
     assert np.abs(times[at] - anchor_times).max() < 1e-9
-    built = build_interval_graph(model, window, anchor_initial=np.array([forward.steps[k]["x_pred"] for k in at]))
+    built = build_interval_graph(model, window, anchor_initial=np.array([forward.steps[k].x_pred for k in at]))
     result = isam2_interval(built, relinearize=False)
-    x_filt = np.array([forward.steps[k]["x"] for k in at])
-    P_filt = np.array([forward.steps[k]["P"] for k in at])
+    x_filt = np.array([forward.steps[k].x for k in at])
+    P_filt = np.array([forward.steps[k].P for k in at])
     assert len(window.gnss) == 30 and anchor_times.size >= 30
     assert np.abs(result.newest_x[:, POS] - x_filt[:, POS]).max() < ATOL_INTERVAL_MEAN_M
     scale = np.sqrt(np.einsum("kii->ki", P_filt))
@@ -103,8 +103,8 @@ def test_isam2_relinearises_a_start_far_off_and_ends_at_the_batch_solution(short
     anchors = interval_layout(window).anchor_times
     assert anchors.size > 3 * LAG_TEST_EPOCHS
     forward = forward_filter(model, window, keep_steps=True)
-    t_steps = np.array([s["t"] for s in forward.steps])
-    start = np.array([forward.steps[k]["x"] for k in np.searchsorted(t_steps, anchors)])
+    t_steps = np.array([s.t for s in forward.steps])
+    start = np.array([forward.steps[k].x for k in np.searchsorted(t_steps, anchors)])
     start[:, POS] += START_OFF_M
     built = build_interval_graph(model, window, anchor_initial=start)
     batch_values, iterations = gauss_newton(built.graph, built.initial)

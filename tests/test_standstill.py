@@ -92,7 +92,7 @@ def _preprocessed(t, baseline):
     """What ``tuning.driving_acceleration`` reads of a preprocessed run: the fixed epochs' baselines."""
     epochs = pd.DataFrame({"t_rel_s": t, "e_m": baseline[:, 0], "n_m": baseline[:, 1], "u_m": baseline[:, 2],
                            "fixed": np.ones(t.size, bool)})
-    return SimpleNamespace(epochs=epochs, facts={"interval_s": 1.0 / RATE_HZ})
+    return SimpleNamespace(epochs=epochs, facts=SimpleNamespace(interval_s=1.0 / RATE_HZ))
 
 
 def test_the_structure_functions_read_the_driving_only():

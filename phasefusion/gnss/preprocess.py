@@ -31,12 +31,12 @@ from .differences import (WAVELENGTHS_M, PairedEpochs, SingleDifferences, pair_e
                           troposphere_difference_m)
 from .ephemeris import MAX_TOE_DISTANCE_S
 from ..constants import GAMMA_L1_L2
-from .iono_estimate import apply_ionosphere, code_prior, fit_ionosphere, ionosphere_design
+from .iono_estimate import IonosphereFit, apply_ionosphere, code_prior, fit_ionosphere, ionosphere_design
 from .rinex_nav import read_navigation
 from .rinex_obs import read_observations
 from .slips import detect_slips, tdcp_slips
 from .spp import code_solution
-from .tropo_estimate import fit_troposphere, standard_zenith_m, troposphere_columns
+from .tropo_estimate import TroposphereFit, fit_troposphere, standard_zenith_m, troposphere_columns
 
 MIN_SATELLITES = 4
 HEADER_POSITION_WARNING_M = 100.0
@@ -77,6 +77,93 @@ class PreprocessOptions:
 
 
 @dataclass(frozen=True)
+class DetectedSlip:
+    """A cycle slip found in a single difference (rover minus reference).
+
+    Attributes:
+        gps_time_s: the epoch of the jump, GPS s; sat: the satellite, "Gnn".
+        l1_cycles, l2_cycles: the jump of the fixed ambiguities (or of the time-differenced phase
+            where the arc is not fixed on both sides), cycles.
+        cause: which test found it: "geometry check", "loss of lock", "geometry-free" (eq. 6) or
+            "time-differenced phase".
+    """
+
+    gps_time_s: float
+    sat: str
+    l1_cycles: int
+    l2_cycles: int
+    cause: str
+
+
+@dataclass(frozen=True)
+class DataGap:
+    """Rover epochs missing between two epochs (a step longer than ``rules.gap_threshold_s``), GPS s."""
+
+    start_gps_s: float
+    end_gps_s: float
+
+
+@dataclass(frozen=True)
+class PreprocessFacts:
+    """The preprocessing's QC figures; ``to_json`` gives what ``phasefusion qc --json`` writes.
+
+    Attributes:
+        rover_epochs, reference_epochs: epochs read; epochs: paired; epochs_used: with at least
+            four satellites; epochs_skipped_few_satellites: the others.
+        satellites: "Gnn" used; satellites_without_ephemeris; skipped_other_systems: per file, the
+            systems left out. interval_s: the rover's nominal interval; data_gaps: in it.
+        slips: what was found (``DetectedSlip``); loss_of_lock_flags, restarts: counts.
+        fix_ratio: share of epochs with fixed ambiguities.
+        time_tag_offsets_ms: per receiver [min, max] of its clock's offset from GPS time.
+        reference_code_solution_offset_m: the reference's code solution from its given position.
+        phase_shifts: per receiver the RINEX phase shifts; first_gps_s, last_gps_s: the span.
+        ionosphere, troposphere_fit: the atmosphere fits (``IonosphereFit``, ``TroposphereFit``) or None.
+    """
+
+    rover_epochs: int
+    reference_epochs: int
+    epochs: int
+    epochs_used: int
+    epochs_skipped_few_satellites: int
+    satellites: tuple
+    satellites_without_ephemeris: tuple
+    skipped_other_systems: dict
+    interval_s: float
+    data_gaps: tuple
+    slips: tuple
+    loss_of_lock_flags: int
+    restarts: int
+    fix_ratio: float
+    time_tag_offsets_ms: dict
+    reference_code_solution_offset_m: float
+    phase_shifts: dict
+    first_gps_s: float
+    last_gps_s: float
+    ionosphere: IonosphereFit | None = None
+    troposphere_fit: TroposphereFit | None = None
+
+    def to_json(self) -> dict:
+        """The facts as JSON-able values, in the file format's key order (``epochs`` last)."""
+        out = {}
+        for field in dataclasses.fields(self):
+            value = getattr(self, field.name)
+            if field.name == "slips":
+                out["slips"] = [{k: getattr(s, k) for k in ("gps_time_s", "sat", "l1_cycles", "l2_cycles")}
+                                for s in value]
+                out["slip_causes"] = [s.cause for s in value]
+            elif field.name == "data_gaps":
+                out["data_gaps"] = [dataclasses.asdict(gap) for gap in value]
+            elif field.name in ("ionosphere", "troposphere_fit"):
+                out[field.name] = None if value is None else dataclasses.asdict(value)
+            elif isinstance(value, tuple):
+                out[field.name] = list(value)
+            else:
+                out[field.name] = value
+        out["epochs"] = out.pop("epochs")
+        return out
+
+
+@dataclass(frozen=True)
 class Preprocessed:
     """The preprocessed run.
 
@@ -84,16 +171,15 @@ class Preprocessed:
         measurements: one row per epoch × satellite × frequency (see ``MEASUREMENT_COLUMNS``).
         epochs: one row per paired epoch: times, clocks, the epoch-wise baseline, status, and the σ
             the atmosphere fits' uncertainty alone gives that baseline (``consider_sd_<e|n|u>_m``).
-        slips: detected slips: gps_time_s, sat, l1_cycles, l2_cycles (single-difference cycles,
-            rover minus reference), cause.
-        facts: QC figures (counts, gaps, fix ratio, time-tag offsets...).
+        slips: the slips found, in time order of detection (``DetectedSlip``).
+        facts: QC figures (``PreprocessFacts``).
         t0_s: whole GPS second all ``t_rel_s`` count from; frame: the ENU frame at the reference.
     """
 
     measurements: pd.DataFrame
     epochs: pd.DataFrame
-    slips: list
-    facts: dict
+    slips: list[DetectedSlip]
+    facts: PreprocessFacts
     t0_s: float
     frame: LocalFrame
 
@@ -337,8 +423,8 @@ def _slip_list(sd, detection, amb, ambiguity, fixed, tdcp_cycles, times, t0_s):
             cycles = [int(v) for v in np.round(jump)]
         if cycles == [0, 0]:
             continue  # a flag or an arc boundary that neither the fixed ambiguities nor the phase show as a jump
-        slips.append({"gps_time_s": float(t0_s + times[sd.epoch[i]]), "sat": f"G{sat:02d}",
-                      "l1_cycles": int(cycles[0]), "l2_cycles": int(cycles[1]), "cause": cause})
+        slips.append(DetectedSlip(float(t0_s + times[sd.epoch[i]]), f"G{sat:02d}", int(cycles[0]), int(cycles[1]),
+                                  cause))
     return slips
 
 
@@ -460,9 +546,7 @@ def preprocess(run: Run, options: PreprocessOptions | None = None, progress=None
                                       frame)
     epochs = _epoch_table(paired, sd, baseline, baseline_sigma, amb, fixed & masked, consider_sd)
     facts = _facts(rover, reference, paired, sd, epochs, slips, detection, enough, no_ephemeris,
-                   reference_code_offset, nav)
-    facts["ionosphere"] = None if iono_fit is None else dataclasses.asdict(iono_fit)
-    facts["troposphere_fit"] = None if tropo_fit is None else dataclasses.asdict(tropo_fit)
+                   reference_code_offset, nav, iono_fit, tropo_fit)
     return Preprocessed(measurements, epochs, slips, facts, paired.t0_s, frame)
 
 
@@ -509,29 +593,30 @@ def _epoch_table(paired, sd, baseline, sigma, amb, fixed_used, consider_sd):
     return table
 
 
-def _facts(rover, reference, paired, sd, epochs, slips, detection, enough, no_ephemeris, ref_offset, nav):
+def _facts(rover, reference, paired, sd, epochs, slips, detection, enough, no_ephemeris, ref_offset, nav,
+           iono_fit, tropo_fit) -> PreprocessFacts:
     times = paired.rover_time_rel_s
     gaps = np.flatnonzero(gaps_after(rover.epoch_rel_s, paired.interval_s))
-    return {
-        "rover_epochs": int(rover.n_epochs), "reference_epochs": int(reference.n_epochs),
-        "epochs": int(paired.n), "epochs_used": int(enough.sum()),
-        "epochs_skipped_few_satellites": int((~enough).sum()),
-        "satellites": sorted(f"G{p:02d}" for p in np.unique(sd.prn)),
-        "satellites_without_ephemeris": [f"G{p:02d}" for p in no_ephemeris],
-        "skipped_other_systems": {"rover": rover.skipped, "reference": reference.skipped, "navigation": nav.skipped},
-        "interval_s": float(paired.interval_s),
-        "data_gaps": [{"start_gps_s": float(rover.t0_s + rover.epoch_rel_s[g]),
-                       "end_gps_s": float(rover.t0_s + rover.epoch_rel_s[g + 1])} for g in gaps],
-        "slips": [{k: s[k] for k in ("gps_time_s", "sat", "l1_cycles", "l2_cycles")} for s in slips],
-        "slip_causes": [s["cause"] for s in slips],
-        "loss_of_lock_flags": int((detection.cause == 1).sum()),
-        "restarts": int(detection.restart.sum()),
-        "fix_ratio": float(epochs["fixed"].mean()),
-        "time_tag_offsets_ms": {
+    return PreprocessFacts(
+        rover_epochs=int(rover.n_epochs), reference_epochs=int(reference.n_epochs),
+        epochs=int(paired.n), epochs_used=int(enough.sum()),
+        epochs_skipped_few_satellites=int((~enough).sum()),
+        satellites=tuple(sorted(f"G{p:02d}" for p in np.unique(sd.prn))),
+        satellites_without_ephemeris=tuple(f"G{p:02d}" for p in no_ephemeris),
+        skipped_other_systems={"rover": rover.skipped, "reference": reference.skipped, "navigation": nav.skipped},
+        interval_s=float(paired.interval_s),
+        data_gaps=tuple(DataGap(float(rover.t0_s + rover.epoch_rel_s[g]), float(rover.t0_s + rover.epoch_rel_s[g + 1]))
+                        for g in gaps),
+        slips=tuple(slips),
+        loss_of_lock_flags=int((detection.cause == 1).sum()),
+        restarts=int(detection.restart.sum()),
+        fix_ratio=float(epochs["fixed"].mean()),
+        time_tag_offsets_ms={
             "rover": [float(1e3 * np.nanmin(paired.rover_clock_s)), float(1e3 * np.nanmax(paired.rover_clock_s))],
             "reference": [float(1e3 * np.nanmin(paired.reference_clock_s)),
                           float(1e3 * np.nanmax(paired.reference_clock_s))]},
-        "reference_code_solution_offset_m": float(ref_offset),
-        "phase_shifts": {"rover": list(rover.header.phase_shifts), "reference": list(reference.header.phase_shifts)},
-        "first_gps_s": float(paired.t0_s + times[0]), "last_gps_s": float(paired.t0_s + times[-1]),
-    }
+        reference_code_solution_offset_m=float(ref_offset),
+        phase_shifts={"rover": list(rover.header.phase_shifts), "reference": list(reference.header.phase_shifts)},
+        first_gps_s=float(paired.t0_s + times[0]), last_gps_s=float(paired.t0_s + times[-1]),
+        ionosphere=iono_fit, troposphere_fit=tropo_fit,
+    )

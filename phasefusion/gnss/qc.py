@@ -11,10 +11,9 @@ from .preprocess import Preprocessed
 
 
 def summary(pre: Preprocessed) -> dict:
-    """The QC figures; the keys ``epochs``, ``satellites``, ``slips`` and ``fix_ratio`` are a contract."""
-    facts = dict(pre.facts)
-    facts["epochs"] = facts.pop("epochs")
-    return facts
+    """The QC figures as JSON-able values (``PreprocessFacts.to_json``); the keys ``epochs``,
+    ``satellites``, ``slips`` and ``fix_ratio`` are a contract."""
+    return pre.facts.to_json()
 
 
 def residuals_at_epoch_baselines(pre: Preprocessed, rows):
