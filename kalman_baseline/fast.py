@@ -312,11 +312,11 @@ def _forward(model: StateModel, inputs: EstimationProblem, differences: str, cov
     gnss_t = inputs.gnss_t_rel_s
     t_prev = float(min(t_acc[0], gnss_t[0]))
     x, P = inputs.initial_state(model, t_prev)
-    out_x = np.empty((n, 12))
-    out_P = np.empty((n, 12, 12)) if covariance == "full" else np.empty((n, 13))
+    out_x = np.empty((n, _N))
+    out_P = np.empty((n, _N, _N)) if covariance == "full" else np.empty((n, _N + 1))
     _, _, _, q_tau, R_acc = filter_parameters(model)
     weights = (model.phase_sigma_m**2, model.phase_sigma_elev_m**2)
-    no_x, no_P = np.empty((0, 12)), np.empty((0, 12, 12))
+    no_x, no_P = np.empty((0, _N)), np.empty((0, _N, _N))
     # an accelerometer sample at the very time of a GNSS epoch comes before it (as the sort does)
     boundaries = np.searchsorted(t_acc, gnss_t, side="right")
     keep = chunk is not None
@@ -328,7 +328,7 @@ def _forward(model: StateModel, inputs: EstimationProblem, differences: str, cov
     piece_alpha = np.ascontiguousarray(schedule.alpha_m2ps5[piece_interval])
     piece_rate, piece_sigma = schedule.lf_rate_per_s[piece_interval], schedule.lf_sigma_mps2[piece_interval]
     c = start.size + 1 if keep else 0
-    ck_x, ck_P, ck_t = np.empty((c, 12)), np.empty((c, 12, 12)), np.empty(c)
+    ck_x, ck_P, ck_t = np.empty((c, _N)), np.empty((c, _N, _N)), np.empty(c)
     nis, nis_dof = [], []
     neg2_log_likelihood = 0.0
     for p in range(start.size):

@@ -16,10 +16,12 @@ from numba import njit
 
 from phasefusion.model import StateModel
 
-from .fast import (CHUNK_SAMPLES, Checkpoints, _accel_segment, _propagate, _store_covariance, accel_coupling,
-                   filter_parameters, forward_filter_checkpointed)
-from .filter import FilterResult, forward_filter
 from phasefusion.problem import EstimationProblem
+from phasefusion.small_linalg import cholesky_lower, solve_lower, solve_upper_t
+
+from .fast import (_A0, _LFE, _LFN, _N, _R0, _V0, CHUNK_SAMPLES, Checkpoints, _accel_segment, _propagate,
+                   _store_covariance, accel_coupling, filter_parameters, forward_filter_checkpointed)
+from .filter import FilterResult, forward_filter
 from .rts import rts_smooth
 
 
@@ -29,49 +31,23 @@ def _phi_times(A, dt, B):
     half = 0.5 * dt * dt
     decay = np.exp(-B * dt)
     for i in range(3):
-        r, v, a = i, 3 + i, 6 + i
-        for j in range(12):
+        r, v, a = _R0 + i, _V0 + i, _A0 + i
+        for j in range(_N):
             A[r, j] += dt * A[v, j] + half * A[a, j]
             A[v, j] += dt * A[a, j]
-    for j in range(12):
-        A[9, j] *= decay
-        A[10, j] *= decay
+    for j in range(_N):
+        A[_LFE, j] *= decay
+        A[_LFN, j] *= decay
 
 
 @njit(cache=True)
 def _cholesky_solve(S, A, L, G):
     """G = S⁻¹ A for a symmetric positive definite S (12 × 12, its lower triangle); returns success."""
-    for j in range(12):  # S = L Lᵀ
-        d = S[j, j]
-        for k in range(j):
-            d -= L[j, k] * L[j, k]
-        if not d > 0.0:
-            return False
-        d = np.sqrt(d)
-        L[j, j] = d
-        for i in range(j + 1, 12):
-            value = S[i, j]
-            for k in range(j):
-                value -= L[i, k] * L[j, k]
-            L[i, j] = value / d
-    for i in range(12):  # L Y = A, row by row (G holds Y)
-        for c in range(12):
-            G[i, c] = A[i, c]
-        for k in range(i):
-            l_ik = L[i, k]
-            for c in range(12):
-                G[i, c] -= l_ik * G[k, c]
-        inverse = 1.0 / L[i, i]
-        for c in range(12):
-            G[i, c] *= inverse
-    for i in range(11, -1, -1):  # Lᵀ G = Y
-        for k in range(i + 1, 12):
-            l_ki = L[k, i]
-            for c in range(12):
-                G[i, c] -= l_ki * G[k, c]
-        inverse = 1.0 / L[i, i]
-        for c in range(12):
-            G[i, c] *= inverse
+    if not cholesky_lower(S, L, _N):
+        return False
+    G[:, :] = A
+    solve_lower(L, G, _N, _N)  # L Y = A
+    solve_upper_t(L, G, _N, _N)  # Lᵀ G = Y
     return True
 
 
@@ -86,33 +62,33 @@ def _rts_step(x, P, dt_next, B, x_pred_next, P_pred_next, xs, Ps, A, L, G, D, DG
     _phi_times(A, dt_next, B)  # Φ P_k
     if not _cholesky_solve(P_pred_next, A, L, G):
         G[:, :] = np.linalg.solve(P_pred_next, A)  # P⁻ not positive definite in floating point: LU
-    for i in range(12):
-        for j in range(12):
+    for i in range(_N):
+        for j in range(_N):
             D[i, j] = Ps[i, j] - P_pred_next[i, j]
-    for i in range(12):  # x^s_k = x_k + C_k (x^s_{k+1} - x⁻_{k+1}); column 0 of DG holds the difference
+    for i in range(_N):  # x^s_k = x_k + C_k (x^s_{k+1} - x⁻_{k+1}); column 0 of DG holds the difference
         DG[i, 0] = xs[i] - x_pred_next[i]
-    for i in range(12):
+    for i in range(_N):
         value = x[i]
-        for k in range(12):
+        for k in range(_N):
             value += G[k, i] * DG[k, 0]
         xs[i] = value
-    for i in range(12):  # D G
-        for j in range(12):
+    for i in range(_N):  # D G
+        for j in range(_N):
             DG[i, j] = 0.0
-        for k in range(12):
+        for k in range(_N):
             d_ik = D[i, k]
-            for j in range(12):
+            for j in range(_N):
                 DG[i, j] += d_ik * G[k, j]
-    for i in range(12):  # P^s_k = P_k + Gᵀ (D G): the upper triangle, mirrored (symmetric by construction)
-        for j in range(i, 12):
+    for i in range(_N):  # P^s_k = P_k + Gᵀ (D G): the upper triangle, mirrored (symmetric by construction)
+        for j in range(i, _N):
             Ps[i, j] = P[i, j]
-    for k in range(12):
-        for i in range(12):
+    for k in range(_N):
+        for i in range(_N):
             g = G[k, i]
-            for j in range(i, 12):
+            for j in range(i, _N):
                 Ps[i, j] += g * DG[k, j]
-    for i in range(12):
-        for j in range(i + 1, 12):
+    for i in range(_N):
+        for j in range(i + 1, _N):
             Ps[j, i] = Ps[i, j]
 
 
@@ -127,13 +103,13 @@ def _backward(ck_x, ck_P, ck_t, start, stop, gnss, piece_sigma, piece_rate, piec
     longest piece's m samples plus its GNSS epoch.
     """
     mismatch = 0.0
-    x, P = np.empty(12), np.empty((12, 12))
-    xs, Ps = np.empty(12), np.empty((12, 12))  # smoothed at the step after the current one
-    x_pred_next, P_pred_next = np.empty(12), np.empty((12, 12))
+    x, P = np.empty(_N), np.empty((_N, _N))
+    xs, Ps = np.empty(_N), np.empty((_N, _N))  # smoothed at the step after the current one
+    x_pred_next, P_pred_next = np.empty(_N), np.empty((_N, _N))
     dt_next, B_next = 0.0, 0.0
     have_next = False
     dt = np.empty(bx.shape[0])
-    A, L, G, D, DG = np.empty((12, 12)), np.zeros((12, 12)), np.empty((12, 12)), np.empty((12, 12)), np.empty((12, 12))
+    A, L, G, D, DG = np.empty((_N, _N)), np.zeros((_N, _N)), np.empty((_N, _N)), np.empty((_N, _N)), np.empty((_N, _N))
     for p in range(start.shape[0] - 1, -1, -1):
         a, b, j = start[p], stop[p], gnss[p]
         sigma_lf, B, alpha = piece_sigma[p], piece_rate[p], piece_alpha[p]
@@ -144,7 +120,7 @@ def _backward(ck_x, ck_P, ck_t, start, stop, gnss, piece_sigma, piece_rate, piec
                                    R_acc, bx, bP, 0, bx_pred, bP_pred, 0.0)
         for k in range(m):
             dt[k] = t_acc[a + k] - (t_acc[a + k - 1] if k > 0 else ck_t[p])  # the Δt the kernel used
-            for i in range(12):
+            for i in range(_N):
                 mismatch = max(mismatch, abs(bx[k, i] - forward_x[a + k, i]))
         steps = m
         if j >= 0:  # the GNSS epoch: its prediction here, its filtered state the next checkpoint
@@ -205,9 +181,9 @@ def rts_backward(model: StateModel, inputs: EstimationProblem, forward: FilterRe
     z_acc = np.ascontiguousarray(inputs.accel_enu_mps2, dtype=float)
     n = t_acc.size
     rows = int((checkpoints.stop - checkpoints.start).max()) + 1  # the longest piece and its GNSS epoch
-    buffers = (np.empty((rows, 12)), np.empty((rows, 12, 12)), np.empty((rows, 12)), np.empty((rows, 12, 12)))
-    out_x = np.empty((n, 12))
-    out_P = np.empty((n, 12, 12)) if covariance == "full" else np.empty((n, 13))
+    buffers = (np.empty((rows, _N)), np.empty((rows, _N, _N)), np.empty((rows, _N)), np.empty((rows, _N, _N)))
+    out_x = np.empty((n, _N))
+    out_P = np.empty((n, _N, _N)) if covariance == "full" else np.empty((n, _N + 1))
     ck = checkpoints
     _, _, _, q_tau, R_acc = filter_parameters(model)
     alpha, rate, sigma = ck.piece_parameters()

@@ -36,6 +36,7 @@ from .likelihood import (Profile, alpha_up_by_likelihood, driving_lf_sigma_by_li
 from .measurements import rotate_accelerometer
 from .model import StateModel
 from .problem import estimation_problem
+from .rules import gap_threshold_s
 from .standstill import standstill_epochs
 
 SAVGOL_WINDOW_S = 0.5
@@ -273,7 +274,7 @@ def savgol_on_grid(t_s: np.ndarray, x: np.ndarray, window_s: float, deriv: int):
     window = max(int(round(window_s / dt)) | 1, 5)
     index = np.round((t_s - t_s[0]) / dt).astype(int)
     out = np.full((index[-1] + 1,) + x.shape[1:], np.nan)
-    for start, stop in regular_stretches(t_s, 1.5 * dt):
+    for start, stop in regular_stretches(t_s, gap_threshold_s(dt)):
         if stop - start >= window:
             out[index[start:stop]] = signal.savgol_filter(x[start:stop], window, 3, deriv=deriv, delta=dt, axis=0)
     return t_s[0] + np.arange(out.shape[0]) * dt, out, dt

@@ -21,30 +21,16 @@ import numpy as np
 from numba import njit
 
 from phasefusion.model import N_STATES
+from phasefusion.small_linalg import cholesky_lower, givens_fold, mul, mul_t, solve_lower, solve_upper_t
 
 N_STATE = N_STATES  # the layout of phasefusion.model; groups index into it
 
 
 @njit(cache=True)
-def _mul(A, B, out, n):
-    """out = A B over the leading n × n; out must not alias A or B."""
-    for i in range(n):
-        for j in range(n):
-            acc = 0.0
-            for k in range(n):
-                acc += A[i, k] * B[k, j]
-            out[i, j] = acc
-
-
-@njit(cache=True)
-def _mul_t(A, B, out, n):
-    """out = A Bᵀ over the leading n × n."""
-    for i in range(n):
-        for j in range(n):
-            acc = 0.0
-            for k in range(n):
-                acc += A[i, k] * B[j, k]
-            out[i, j] = acc
+def _cholesky(P, L, n):
+    """L ← the lower Cholesky factor of P; an interval whose covariance is not positive definite is a bug."""
+    if not cholesky_lower(P, L, n):
+        raise FloatingPointError("interval covariance not positive definite")
 
 
 @njit(cache=True)
@@ -55,29 +41,12 @@ def _predict(Phi, Q, m, K, P, tmp, m_new, K_new, P_new, n):
         for k in range(n):
             acc += Phi[i, k] * m[k]
         m_new[i] = acc
-    _mul(Phi, K, K_new, n)
-    _mul(Phi, P, tmp, n)
-    _mul_t(tmp, Phi, P_new, n)
+    mul(Phi, K, K_new, n)
+    mul(Phi, P, tmp, n)
+    mul_t(tmp, Phi, P_new, n)
     for i in range(n):
         for j in range(n):
             P_new[i, j] += Q[i, j]
-
-
-@njit(cache=True)
-def _givens_fold(R, r, w, beta, n):
-    """Fold one row (w, beta) of a least-squares system into its upper triangle (R, r); w is consumed."""
-    for k in range(n):
-        if w[k] == 0.0:
-            continue
-        rho = np.hypot(R[k, k], w[k])
-        c, s = R[k, k] / rho, w[k] / rho
-        for j in range(k, n):
-            R_kj = R[k, j]
-            R[k, j] = c * R_kj + s * w[j]
-            w[j] = -s * R_kj + c * w[j]
-        r_k = r[k]
-        r[k] = c * r_k + s * beta
-        beta = -s * r_k + c * beta
 
 
 @njit(cache=True)
@@ -108,53 +77,13 @@ def _accel_update(H, rows, z, cw, vu, m, K, P, fold, Ra, ra, hP, hK, w, h, n):
             sq = np.sqrt(S)
             for j in range(n):
                 w[j] = hK[j] / sq
-            _givens_fold(Ra, ra, w, nu / sq, n)
+            givens_fold(Ra, ra, w, nu / sq, n)
         for i in range(n):
             k_i = hP[i] / S
             m[i] += k_i * nu
             for j in range(n):
                 K[i, j] -= k_i * hK[j]
                 P[i, j] -= hP[i] * hP[j] / S  # P⁻ - k S kᵀ
-
-
-@njit(cache=True)
-def _cholesky_lower(P, L, n):
-    for j in range(n):
-        d = P[j, j]
-        for k in range(j):
-            d -= L[j, k] * L[j, k]
-        if not d > 0.0:
-            raise FloatingPointError("interval covariance not positive definite")
-        L[j, j] = np.sqrt(d)
-        for i in range(j + 1, n):
-            acc = P[i, j]
-            for k in range(j):
-                acc -= L[i, k] * L[j, k]
-            L[i, j] = acc / L[j, j]
-        for i in range(j):
-            L[i, j] = 0.0
-
-
-@njit(cache=True)
-def _solve_lower(L, B, n):
-    """B ← L⁻¹ B in place (L lower triangular)."""
-    for col in range(n):
-        for i in range(n):
-            acc = B[i, col]
-            for k in range(i):
-                acc -= L[i, k] * B[k, col]
-            B[i, col] = acc / L[i, i]
-
-
-@njit(cache=True)
-def _solve_upper_t(L, B, n):
-    """B ← L⁻ᵀ B in place."""
-    for col in range(n):
-        for i in range(n - 1, -1, -1):
-            acc = B[i, col]
-            for k in range(i + 1, n):
-                acc -= L[k, i] * B[k, col]
-            B[i, col] = acc / L[i, i]
 
 
 @njit(cache=True)
@@ -226,12 +155,12 @@ def interval_factors(Phi, Q, H, rows, group_index, z, cw, vu_pos, first, count, 
             ra[:] = 0.0
             m_b, K_b, P_b = _forward(Phi[g], Q[g], H[g], rows[g], z, cw, vu_pos[g], first[j], steps, count[j], n, True,
                                      Ra, ra, False, none_m, none_P, none_P, vec, mat)
-            _cholesky_lower(P_b, L, n)
+            _cholesky(P_b, L, n)
             W = mat[4]
             W[:, :] = 0.0
             for r in range(n):
                 W[r, r] = 1.0
-            _solve_lower(L, W, n)  # L⁻¹
+            solve_lower(L, W, n, n)  # L⁻¹
             for r in range(n):
                 for c in range(n):
                     col = group_index[g, c]
@@ -254,39 +183,39 @@ def interval_factors(Phi, Q, H, rows, group_index, z, cw, vu_pos, first, count, 
 def _backward_step(Phi, Q, m, K, P, A_next, B_next, c_next, O_next, A, B, c, O, n, mat):
     """One conditioned RTS step: (A, B, c, Ω) of s_i from those of s_{i+1} (module docstring)."""
     X, P_pred, L, J, Gm, T1, T2 = mat[0], mat[1], mat[2], mat[3], mat[4], mat[5], mat[6]
-    _mul(Phi, P, X, n)  # Φ P_i
-    _mul_t(X, Phi, P_pred, n)
+    mul(Phi, P, X, n)  # Φ P_i
+    mul_t(X, Phi, P_pred, n)
     for i in range(n):
         for k in range(n):
             P_pred[i, k] += Q[i, k]  # P⁻_{i+1}
-    _cholesky_lower(P_pred, L, n)
-    _solve_lower(L, X, n)
-    _solve_upper_t(L, X, n)  # X = (P⁻)⁻¹ Φ P_i = Jᵀ
+    _cholesky(P_pred, L, n)
+    solve_lower(L, X, n, n)
+    solve_upper_t(L, X, n, n)  # X = (P⁻)⁻¹ Φ P_i = Jᵀ
     for i in range(n):
         for k in range(n):
             J[i, k] = X[k, i]
-    _mul(J, Phi, Gm, n)
+    mul(J, Phi, Gm, n)
     for i in range(n):
         for k in range(n):
             Gm[i, k] = (1.0 if i == k else 0.0) - Gm[i, k]  # G = I - J Φ
-    _mul(Gm, K, T1, n)
-    _mul(J, A_next, T2, n)
+    mul(Gm, K, T1, n)
+    mul(J, A_next, T2, n)
     for i in range(n):
         for k in range(n):
             A[i, k] = T1[i, k] + T2[i, k]
-    _mul(J, B_next, B, n)
+    mul(J, B_next, B, n)
     for i in range(n):
         acc = 0.0
         for k in range(n):
             acc += Gm[i, k] * m[k] + J[i, k] * c_next[k]
         c[i] = acc
-    _mul(Gm, P, T1, n)
-    _mul_t(T1, Gm, O, n)  # G P Gᵀ
+    mul(Gm, P, T1, n)
+    mul_t(T1, Gm, O, n)  # G P Gᵀ
     for i in range(n):
         for k in range(n):
             T2[i, k] = Q[i, k] + O_next[i, k]
-    _mul(J, T2, T1, n)
-    _mul_t(T1, J, T2, n)  # J (Q + Ω_{i+1}) Jᵀ
+    mul(J, T2, T1, n)
+    mul_t(T1, J, T2, n)  # J (Q + Ω_{i+1}) Jᵀ
     for i in range(n):
         for k in range(n):
             O[i, k] += T2[i, k]

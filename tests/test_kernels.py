@@ -9,8 +9,11 @@ as every GTSAM factor is tested against numerical derivatives.
 
 import numpy as np
 import pytest
+import scipy.linalg
 
+from phasefusion import small_linalg
 from phasefusion.kalman_baseline.fast import _accel_update, _propagate, _sd_update, filter_parameters
+from phasefusion.kalman_baseline.fast_rts import _rts_step
 from phasefusion.kalman_baseline.filter import _update
 from phasefusion.measurements import (ACCEL_H, VU, accelerometer, accelerometer_r, phase_variance_scale,
                                       single_difference)
@@ -105,3 +108,60 @@ def test_the_interval_kernels_accelerometer_rows_are_the_models_update(seed, cou
                                    VU if coupled else -1, m, K, P_k, False, *work, n)
     _close(m, x_ref)
     _close(P_k, P_ref)
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_the_compiled_rts_step_is_the_rts_recursion(seed):
+    """x^s_k = x_k + C (x^s_{k+1} - x⁻_{k+1}), P^s_k = P_k + C (P^s_{k+1} - P⁻_{k+1}) Cᵀ,
+    C = P_k Φᵀ (P⁻_{k+1})⁻¹ (Rauch, Tung & Striebel 1965), Φ of the model."""
+    rng = np.random.default_rng(seed)
+    x, P = _random_state(rng)
+    dt = float(rng.uniform(1e-4, 0.05))
+    Phi, Q = MODEL.discretize(dt)
+    x_pred, P_pred = Phi @ x, Phi @ P @ Phi.T + Q
+    xs_next, Ps_next = _random_state(rng)
+    C = np.linalg.solve(P_pred, Phi @ P).T
+    xs_ref, Ps_ref = x + C @ (xs_next - x_pred), P + C @ (Ps_next - P_pred) @ C.T
+    xs, Ps = xs_next.copy(), Ps_next.copy()
+    work = [np.zeros((N_STATES, N_STATES)) for _ in range(5)]
+    _rts_step(x, P, dt, MODEL.lf_rate_per_s, x_pred, P_pred, xs, Ps, *work)
+    _close(xs, xs_ref)
+    _close(Ps, Ps_ref)
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+@pytest.mark.parametrize("n", [1, 5, N_STATES])
+def test_the_small_linear_algebra_is_numpys(seed, n):
+    rng = np.random.default_rng(seed)
+    A = rng.normal(size=(n, n))
+    S = A @ A.T + np.eye(n)
+    L = np.full((n, n), np.nan)
+    assert small_linalg.cholesky_lower(S, L, n)
+    _close(L, np.linalg.cholesky(S))
+    B = rng.normal(size=(n, 3))
+    lower, upper_t = B.copy(), B.copy()
+    small_linalg.solve_lower(L, lower, n, 3)
+    small_linalg.solve_upper_t(L, upper_t, n, 3)
+    _close(lower, scipy.linalg.solve_triangular(L, B, lower=True))
+    _close(upper_t, scipy.linalg.solve_triangular(L.T, B, lower=False))
+    out = np.empty((n, n))
+    small_linalg.mul(A, S, out, n)
+    _close(out, A @ S)
+    small_linalg.mul_t(A, S, out, n)
+    _close(out, A @ S.T)
+    assert not small_linalg.cholesky_lower(-S, L, n)  # not positive definite: said, not hidden
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_givens_folding_keeps_the_least_squares_system(seed):
+    """Folding rows (w, β) into (R, r) leaves RᵀR and Rᵀr those of the stacked system."""
+    rng = np.random.default_rng(seed)
+    n = 6
+    R, r = np.triu(rng.normal(size=(n, n))) + 3 * np.eye(n), rng.normal(size=n)
+    rows, betas = rng.normal(size=(4, n)), rng.normal(size=4)
+    normal, moment = R.T @ R + rows.T @ rows, R.T @ r + rows.T @ betas
+    for w, beta in zip(rows, betas):
+        small_linalg.givens_fold(R, r, w.copy(), beta, n)
+    assert np.allclose(np.tril(R, -1), 0.0)
+    _close(R.T @ R, normal)
+    _close(R.T @ r, moment)
