@@ -26,7 +26,6 @@ WGS84_E2 = WGS84_F * (2.0 - WGS84_F)  # first eccentricity squared
 GPS_MU_M3PS2 = 3.986_005e14
 GPS_OMEGA_E_DOT_RADPS = 7.292_115_146_7e-5
 GPS_RELATIVISTIC_F_SPSQRTM = -4.442_807_633e-10  # F = -2 sqrt(mu) / c^2, s / m^(1/2)
-GPS_PI = 3.141_592_653_589_8  # IS-GPS-200 fixes pi to this value for orbit computation
 
 SECONDS_PER_WEEK = 604_800.0
 SECONDS_PER_DAY = 86_400.0

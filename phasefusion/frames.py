@@ -114,18 +114,6 @@ def rotation_T(theta_rad) -> np.ndarray:
     return np.stack([np.stack([c, -s], axis=-1), np.stack([s, c], axis=-1)], axis=-2)
 
 
-def heading_from_velocity_rad(v_enu_mps) -> np.ndarray:
-    """Direction of horizontal motion, from East counter-clockwise (radians in (-π, π])."""
-    v = np.asarray(v_enu_mps, float)
-    return np.arctan2(v[..., 1], v[..., 0])
-
-
-def course_over_ground_deg(v_enu_mps) -> np.ndarray:
-    """Course over ground, the navigator's convention: from North, clockwise, degrees in [0, 360)."""
-    v = np.asarray(v_enu_mps, float)
-    return np.mod(np.degrees(np.arctan2(v[..., 0], v[..., 1])), 360.0)
-
-
 def elevation_azimuth_rad(los_enu) -> tuple[np.ndarray, np.ndarray]:
     """Elevation and azimuth (from North, clockwise) of ENU line-of-sight vectors (..., 3)."""
     los = np.asarray(los_enu, float)

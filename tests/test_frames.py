@@ -87,10 +87,7 @@ def test_T_theta_sign_convention():
     np.testing.assert_allclose(T @ np.transpose(T, (0, 2, 1)), np.broadcast_to(np.eye(2), (2, 2, 2)), atol=1e-15)
 
 
-def test_heading_and_course_conventions():
-    v = np.array([[1.0, 0, 0], [0, 1.0, 0], [-1.0, 0, 0], [0, -2.0, 0.5]])
-    np.testing.assert_allclose(frames.heading_from_velocity_rad(v), [0, np.pi / 2, np.pi, -np.pi / 2])
-    np.testing.assert_allclose(frames.course_over_ground_deg(v), [90.0, 0.0, 270.0, 180.0])
+def test_elevation_and_azimuth_conventions():
     el, az = frames.elevation_azimuth_rad(np.array([[0.0, 1.0, 1.0], [1.0, 0.0, 0.0]]))
     np.testing.assert_allclose(np.degrees(el), [45.0, 0.0])
     np.testing.assert_allclose(np.degrees(az), [0.0, 90.0])

@@ -32,6 +32,17 @@ def _random_state(rng):
     return rng.normal(size=N_STATES), A @ A.T + 1e-4 * np.eye(N_STATES)
 
 
+def _accelerometer_case(seed, coupled):
+    """A state, a sample z (2,), its grade coupling c (zeros when not coupled), the model's
+    linearisation and the plain Joseph update with it: (x, P, z, c, lin, (x⁺, P⁺, NIS, log det))."""
+    rng = np.random.default_rng(seed)
+    x, P = _random_state(rng)
+    z = rng.normal(size=2)
+    c = rng.normal(scale=0.3, size=2) if coupled else np.zeros(2)
+    lin = accelerometer(MODEL, x, c if coupled else None)
+    return x, P, z, c, lin, _update(x, P, lin.H, z - lin.prediction, lin.R)
+
+
 def _close(actual, expected):
     scale = np.abs(expected).max()
     np.testing.assert_allclose(actual, expected, rtol=0, atol=RTOL_KERNEL * scale)
@@ -53,12 +64,7 @@ def test_the_compiled_propagation_is_the_models_phi_and_q(seed):
 @pytest.mark.parametrize("seed", SEEDS)
 @pytest.mark.parametrize("coupled", [False, True], ids=["level", "grade-coupled"])
 def test_the_compiled_accelerometer_update_is_the_models(seed, coupled):
-    rng = np.random.default_rng(seed)
-    x, P = _random_state(rng)
-    z = rng.normal(size=2)
-    c = rng.normal(scale=0.3, size=2) if coupled else np.zeros(2)
-    lin = accelerometer(MODEL, x, c if coupled else None)
-    x_ref, P_ref, nis, logdet = _update(x, P, lin.H, z - lin.prediction, lin.R)
+    x, P, z, c, lin, (x_ref, P_ref, nis, logdet) = _accelerometer_case(seed, coupled)
     x_k, P_k = x.copy(), P.copy()
     neg2_log_l = _accel_update(x_k, P_k, z, np.ascontiguousarray(accelerometer_r(MODEL)), c)
     _close(x_k, x_ref)
@@ -94,12 +100,7 @@ def test_the_compiled_single_difference_update_is_the_models(seed):
 def test_the_interval_kernels_accelerometer_rows_are_the_models_update(seed, coupled):
     """The smoother's sequential whitened rows (one group holding every state, the affine part
     zero) update the mean and covariance as the model's (H, R) does in one step."""
-    rng = np.random.default_rng(seed)
-    x, P = _random_state(rng)
-    z = rng.normal(size=2)
-    c = rng.normal(scale=0.3, size=2) if coupled else np.zeros(2)
-    lin = accelerometer(MODEL, x, c if coupled else None)
-    x_ref, P_ref, _, _ = _update(x, P, lin.H, z - lin.prediction, lin.R)
+    x, P, z, c, lin, (x_ref, P_ref, _, _) = _accelerometer_case(seed, coupled)
     W = np.linalg.inv(np.linalg.cholesky(lin.R))  # whitening, as interval_layout does
     n = N_STATES
     m, K, P_k = x.copy(), np.zeros((n, n)), P.copy()

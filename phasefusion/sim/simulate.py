@@ -32,7 +32,7 @@ from ..rules import KMH_PER_MPS
 from ..tables import TRUTH_COLUMNS, validate_table
 from .accelerometer import accelerometer_samples
 from .constellation import nominal_constellation
-from .observables import Clock, ReceiverSetup, Slip, simulate_receiver
+from .observables import Clock, ReceiverSetup, simulate_receiver
 from .rinex_write import ObsRecords, navigation_text, observation_text, quantize_ephemeris
 from .scenarios import SCENARIOS, Plan
 
