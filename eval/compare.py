@@ -23,6 +23,7 @@ from phasefusion.errors import PhasefusionError, PhasefusionWarning
 from phasefusion.gnss.preprocess import Preprocessed, accelerometer_mode, preprocess
 from phasefusion.kalman_baseline.solve import filter_run
 from phasefusion.model import StateModel
+from phasefusion.problem import EstimationProblem, estimation_problem
 from phasefusion.run import Run, load_run, read_model_file
 from phasefusion.smoother.solve import smooth_run
 from phasefusion.tables import QUANTITY_COLUMNS, read_table, write_table
@@ -58,20 +59,20 @@ def _model(run: Run, model) -> StateModel:
     return read_model_file(model, base=run.model, accelerometer=accelerometer_mode(run))
 
 
-def estimate(name: str, run: Run, model: StateModel, pre: Preprocessed) -> pd.DataFrame:
+def estimate(name: str, run: Run, model: StateModel, pre: Preprocessed, problem: EstimationProblem) -> pd.DataFrame:
     """The solution table of one estimator of ``ESTIMATORS`` ("filter", "batch" or "isam2") on a
-    preprocessed run."""
+    preprocessed run and its estimation problem (built once for all of them)."""
     if name == "filter":
-        return filter_run(run, model, pre=pre).solution
-    return smooth_run(run, model, solver=name, pre=pre).solution
+        return filter_run(run, model, pre=pre, problem=problem).solution
+    return smooth_run(run, model, solver=name, pre=pre, problem=problem).solution
 
 
-def _tuning(run: Run, pre: Preprocessed):
+def _tuning(run: Run, pre: Preprocessed, problem: EstimationProblem):
     """The noise identification of ``phasefusion tune`` for the Fig. 1 analogue, or None without one."""
     if run.accel is None:
         return None
     try:
-        return identify_run(run, pre)
+        return identify_run(run, pre, problem)
     except (ValueError, RuntimeError, np.linalg.LinAlgError) as exc:  # too short a run for the fits
         warnings.warn(f"{run.path}: no structure-function figure, the identification failed ({exc})",
                       PhasefusionWarning, stacklevel=3)
@@ -218,10 +219,11 @@ def compare_run(run_toml, out_dir, solutions: dict | None = None, model=None, es
     sources = {name: str(solutions[name]) for name in tables}
     seconds, saved = {}, []
     pre = preprocess(run) if pre is None else pre
+    problem = estimation_problem(run, pre)
     to_run = [n for n in names if n not in tables]
     for name in tqdm(to_run, desc="compare", unit="estimator", disable=not (progress and to_run), leave=False):
         start = time.perf_counter()
-        tables[name], sources[name] = estimate(name, run, state_model, pre), "computed"
+        tables[name], sources[name] = estimate(name, run, state_model, pre, problem), "computed"
         seconds[name] = time.perf_counter() - start
         if save_solutions:
             saved.append(write_table(tables[name], out / f"solution_{name}.parquet"))
@@ -232,7 +234,7 @@ def compare_run(run_toml, out_dir, solutions: dict | None = None, model=None, es
                "estimators": {name: _estimator_metrics(table, run.truth, solutions.get(name, name))
                               for name, table in tables.items()},
                "comparison": without_truth(tables)}
-    made = _figures(out, tables, run.truth, pre, _tuning(run, pre) if tuning is None else tuning)
+    made = _figures(out, tables, run.truth, pre, _tuning(run, pre, problem) if tuning is None else tuning)
     report = write_report(out, metrics, made, facts)
     metrics["outputs"] = (["metrics.json", "metrics.csv"] + [path.name for path, _ in made] + [report.name]
                           + [path.name for path in saved])

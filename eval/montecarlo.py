@@ -30,6 +30,7 @@ from phasefusion import __version__
 from phasefusion.atomic import atomic_path
 from phasefusion.errors import PhasefusionError, PhasefusionWarning
 from phasefusion.gnss.preprocess import preprocess, run_options
+from phasefusion.problem import estimation_problem
 from phasefusion.run import load_run, model_from_table, model_to_table, read_model_file
 from phasefusion.sim.scenarios import SCENARIOS
 from phasefusion.sim.simulate import SimulationOptions, simulate
@@ -170,16 +171,17 @@ def run_seed(scenario: str, seed: int, duration_s: float | None, out_dir: str | 
         # the run file says what to correct: a simulated sky without atmosphere asks for nothing
         options = run_options(run)
         pre = preprocess(run, options)
+        problem = estimation_problem(run, pre)  # shared by tune and every estimator
         lap("preprocess")
         state_model = run.model if model is None else model_from_table("the Monte Carlo's model", model)
         tuned = None
         if tune:
-            tuning = identify_run(run, pre)
+            tuning = identify_run(run, pre, problem)
             state_model = tuning.apply(state_model)
             tuned = tuning.parameters()
             lap("tune")
         for name in estimators:
-            solution = estimate(name, run, state_model, pre)
+            solution = estimate(name, run, state_model, pre, problem)
             lap(name)
             metrics[name] = against_truth(solution, run.truth, source=f"{scenario} seed {seed} {name}")
             lap(f"{name}_metrics")

@@ -13,10 +13,11 @@ from phasefusion.model import StateModel
 from phasefusion.run import Run
 from phasefusion.tables import solution_table
 
+from phasefusion.problem import EstimationProblem, estimation_problem
+
 from .fast import forward_filter_fast
 from .fast_rts import rts_smooth_fast
 from .filter import FilterResult
-from phasefusion.problem import estimation_problem
 
 
 @dataclass(frozen=True)
@@ -31,15 +32,18 @@ class FilterRun:
 
 
 def filter_run(run: Run, model: StateModel | None = None, smooth_rts: bool = False, differences: str = "single",
-               pre: Preprocessed | None = None) -> FilterRun:
+               pre: Preprocessed | None = None, problem: EstimationProblem | None = None) -> FilterRun:
     """Preprocess (unless given), filter and optionally RTS-smooth a run into a solution table.
+
+    ``pre`` and ``problem`` (``estimation_problem(run, pre)``) are built here unless the caller, who
+    runs several estimators on one run, has them already.
 
     Both keep only what the table needs (variances and cov(v_e, v_n)); the RTS pass is the compiled,
     checkpointed one (``fast_rts``), a GNSS-only run's the plain one over every kept step.
     """
     model = run.model if model is None else model
     pre = preprocess(run) if pre is None else pre
-    inputs = estimation_problem(run, pre)
+    inputs = estimation_problem(run, pre) if problem is None else problem
     if smooth_rts:
         result, x, P = rts_smooth_fast(model, inputs, differences=differences, covariance="marginal")
     else:

@@ -35,7 +35,7 @@ from .likelihood import (Profile, alpha_up_by_likelihood, driving_lf_sigma_by_li
                          with_driving_lf_sigma)
 from .measurements import rotate_accelerometer
 from .model import StateModel
-from .problem import estimation_problem
+from .problem import EstimationProblem, estimation_problem
 from .rules import gap_threshold_s
 from .standstill import standstill_epochs
 
@@ -287,12 +287,12 @@ def gnss_acceleration(pre: Preprocessed):
     return savgol_on_grid(epochs.t_rel_s.to_numpy(), epochs[["e_m", "n_m", "u_m"]].to_numpy(), SAVGOL_WINDOW_S, 2)
 
 
-def identify_run(run, pre: Preprocessed) -> Tuning:
+def identify_run(run, pre: Preprocessed, problem: EstimationProblem | None = None) -> Tuning:
     """``identify`` on a run with an accelerometer, its samples and θ as the filter takes them
     (``estimation_problem``), then what the filter's likelihood chooses (``phasefusion.likelihood``):
     α_U, and σ_lf where the autocorrelation cannot see a_lf."""
 
-    inputs = estimation_problem(run, pre)
+    inputs = estimation_problem(run, pre) if problem is None else problem
     grade_offset = None
     if inputs.accel_grade_coupling_per_s is not None:  # what the filter adds back of the heights' grade
         grade_offset = inputs.accel_enu_mps2 - np.column_stack(rotate_accelerometer(

@@ -16,7 +16,7 @@ import pandas as pd
 from tqdm.auto import tqdm
 
 from phasefusion.kalman_baseline.fast import forward_filter_fast
-from phasefusion.problem import estimation_problem
+from phasefusion.problem import EstimationProblem, estimation_problem
 from phasefusion.accel_restore import Restoration
 from phasefusion.gnss.preprocess import Preprocessed, preprocess
 from phasefusion.model import StateModel
@@ -65,13 +65,17 @@ def _entry_values(model: StateModel, forward, anchor_times: np.ndarray) -> np.nd
 
 
 def smooth_run(run: Run, model: StateModel | None = None, solver: str = "batch", differences: str = "single",
-               pre: Preprocessed | None = None, progress: bool = False) -> SmoothRun:
-    """Smooth a run (with or without accelerometers): states at the GNSS epochs, 1 kHz recovered inside."""
+               pre: Preprocessed | None = None, progress: bool = False,
+               problem: EstimationProblem | None = None) -> SmoothRun:
+    """Smooth a run (with or without accelerometers): states at the GNSS epochs, 1 kHz recovered inside.
+
+    ``pre`` and ``problem`` (``estimation_problem(run, pre)``) are built here unless given.
+    """
     if solver not in SOLVERS:
         raise ValueError(f"solver must be one of {SOLVERS}, not {solver!r}")
     model = run.model if model is None else model
     pre = preprocess(run) if pre is None else pre
-    inputs = estimation_problem(run, pre)
+    inputs = estimation_problem(run, pre) if problem is None else problem
     forward = forward_filter_fast(model, inputs, differences=differences, covariance="marginal")
     layout = interval_layout(inputs)
     stages = tqdm(total=4, desc="smooth", unit="stage", disable=not progress)

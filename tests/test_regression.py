@@ -116,8 +116,8 @@ def test_every_sigma_doubled_or_halved_fails_the_shortest_drive(monkeypatch):
     """The drive's own solutions, scored as ``run_seed`` scores them, with every σ × 2 and × 0.5."""
     estimate, solved = montecarlo.estimate, {}
 
-    def keep(name, run, model, pre):
-        solved[name] = (estimate(name, run, model, pre), run.truth)
+    def keep(name, run, model, pre, problem):
+        solved[name] = (estimate(name, run, model, pre, problem), run.truth)
         return solved[name][0]
 
     monkeypatch.setattr(montecarlo, "estimate", keep)
