@@ -23,7 +23,7 @@ import numpy as np
 from numba import njit
 
 from phasefusion.measurements import MIN_SIN_ELEVATION, VU, accelerometer_r, phase_variance_scale
-from phasefusion.model import ACC, ACC_LF, CLOCK, N_STATES, POS, VEL, StateModel
+from phasefusion.model import ACC, ACC_LF, CLOCK, COV_VE_VN, N_MARGINAL, N_STATES, POS, VEL, StateModel
 
 from phasefusion.problem import EstimationProblem
 from phasefusion.rules import gap_threshold_s
@@ -39,6 +39,7 @@ LOG_2PI = float(np.log(2.0 * np.pi))
 _N = N_STATES
 _R0, _V0, _A0, _LF0, _TAU = POS.start, VEL.start, ACC.start, ACC_LF.start, CLOCK
 _AE, _AN, _LFE, _LFN, _VU = ACC.start, ACC.start + 1, ACC_LF.start, ACC_LF.start + 1, VU
+_COV_VE_VN = COV_VE_VN
 
 
 @njit(cache=True)
@@ -182,7 +183,7 @@ def _store_covariance(out_P, row, P):
     else:
         for i in range(_N):
             out_P[row, i] = P[i, i]
-        out_P[row, _N] = P[_V0, _V0 + 1]
+        out_P[row, _COV_VE_VN] = P[_V0, _V0 + 1]
 
 
 @njit(cache=True)
@@ -313,7 +314,7 @@ def _forward(model: StateModel, inputs: EstimationProblem, differences: str, cov
     t_prev = float(min(t_acc[0], gnss_t[0]))
     x, P = inputs.initial_state(model, t_prev)
     out_x = np.empty((n, _N))
-    out_P = np.empty((n, _N, _N)) if covariance == "full" else np.empty((n, _N + 1))
+    out_P = np.empty((n, _N, _N)) if covariance == "full" else np.empty((n, N_MARGINAL))
     _, _, _, q_tau, R_acc = filter_parameters(model)
     weights = (model.phase_sigma_m**2, model.phase_sigma_elev_m**2)
     no_x, no_P = np.empty((0, _N)), np.empty((0, _N, _N))

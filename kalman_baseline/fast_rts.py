@@ -14,7 +14,7 @@ import dataclasses
 import numpy as np
 from numba import njit
 
-from phasefusion.model import StateModel
+from phasefusion.model import N_MARGINAL, StateModel, marginal_layout
 
 from phasefusion.problem import EstimationProblem
 from phasefusion.small_linalg import cholesky_lower, solve_lower, solve_upper_t
@@ -183,7 +183,7 @@ def rts_backward(model: StateModel, inputs: EstimationProblem, forward: FilterRe
     rows = int((checkpoints.stop - checkpoints.start).max()) + 1  # the longest piece and its GNSS epoch
     buffers = (np.empty((rows, _N)), np.empty((rows, _N, _N)), np.empty((rows, _N)), np.empty((rows, _N, _N)))
     out_x = np.empty((n, _N))
-    out_P = np.empty((n, _N, _N)) if covariance == "full" else np.empty((n, _N + 1))
+    out_P = np.empty((n, _N, _N)) if covariance == "full" else np.empty((n, N_MARGINAL))
     ck = checkpoints
     _, _, _, q_tau, R_acc = filter_parameters(model)
     alpha, rate, sigma = ck.piece_parameters()
@@ -194,11 +194,6 @@ def rts_backward(model: StateModel, inputs: EstimationProblem, forward: FilterRe
     if mismatch != 0.0:  # a bug (the kernels are deterministic), not bad input
         raise RuntimeError(f"the RTS pass's re-run left the forward pass by {mismatch:g}: not bit for bit")
     return out_x, out_P
-
-
-def marginal_covariance(P: np.ndarray) -> np.ndarray:
-    """(n, 12, 12) → (n, 13): the 12 variances and cov(v_e, v_n), the layout of ``tables.solution_table``."""
-    return np.column_stack([np.einsum("nii->ni", P), P[:, 3, 4]])
 
 
 def rts_smooth_fast(model: StateModel, inputs: EstimationProblem, differences: str = "single",
@@ -220,7 +215,7 @@ def rts_smooth_fast(model: StateModel, inputs: EstimationProblem, differences: s
         x_s, P_s = rts_smooth(forward)
         forward = dataclasses.replace(forward, steps=[])
         if covariance == "marginal":
-            return dataclasses.replace(forward, P=marginal_covariance(forward.P)), x_s, marginal_covariance(P_s)
+            return dataclasses.replace(forward, P=marginal_layout(forward.P)), x_s, marginal_layout(P_s)
         return forward, x_s, P_s
     forward, checkpoints = forward_filter_checkpointed(model, inputs, differences, covariance, chunk_samples)
     x_s, P_s = rts_backward(model, inputs, forward, checkpoints, covariance)

@@ -10,10 +10,9 @@ import pandas as pd
 from phasefusion.accel_restore import Restoration
 from phasefusion.gnss.preprocess import Preprocessed, preprocess
 from phasefusion.model import StateModel
+from phasefusion.problem import EstimationProblem, estimation_problem
 from phasefusion.run import Run
 from phasefusion.tables import solution_table
-
-from phasefusion.problem import EstimationProblem, estimation_problem
 
 from .fast import forward_filter_fast
 from .fast_rts import rts_smooth_fast

@@ -34,6 +34,16 @@ AXIS_FIELDS = ("accel_rw_psd_m2ps5", "standstill_rw_ratio")  # parameters given 
 STATE_NAMES = (
     "r_e", "r_n", "r_u", "v_e", "v_n", "v_u", "a_e", "a_n", "a_u", "a_lf_e", "a_lf_n", "tau",
 )
+# The marginal layout of covariances, (n, N_MARGINAL): the 12 variances, then cov(v_e, v_n) in column
+# COV_VE_VN: what a solution table needs (the speed's σ takes the horizontal velocity's cross term).
+MARGINAL_PAIRS = np.array([(k, k) for k in range(N_STATES)] + [(VEL.start, VEL.start + 1)])
+N_MARGINAL = len(MARGINAL_PAIRS)
+COV_VE_VN = N_STATES
+
+
+def marginal_layout(P: np.ndarray) -> np.ndarray:
+    """Full covariances (n, 12, 12) → the marginal layout (n, ``N_MARGINAL``)."""
+    return P[:, MARGINAL_PAIRS[:, 0], MARGINAL_PAIRS[:, 1]]
 
 
 @dataclass(frozen=True)

@@ -21,7 +21,7 @@ import pandas as pd
 
 from .atomic import atomic_path
 from .errors import PhasefusionError
-from .model import ACC, POS, VEL
+from .model import ACC, COV_VE_VN, POS, VEL
 from .rules import KMH_PER_MPS
 
 QUANTITY_COLUMNS = (
@@ -82,12 +82,12 @@ def solution_table(gps_time_s, x, P, status, consider_m2=None) -> pd.DataFrame:
     x = np.asarray(x, float)
     P = np.asarray(P, float)
     if P.ndim == 2:  # marginals: rebuild the horizontal velocity block for the speed's σ
-        variances = P[:, :9]
+        variances = P[:, :ACC.stop]
         P_vel = np.zeros((P.shape[0], 3, 3))
-        P_vel[:, 0, 0], P_vel[:, 1, 1], P_vel[:, 2, 2] = P[:, 3], P[:, 4], P[:, 5]
-        P_vel[:, 0, 1] = P_vel[:, 1, 0] = P[:, 12]
+        P_vel[:, 0, 0], P_vel[:, 1, 1], P_vel[:, 2, 2] = (P[:, VEL.start + i] for i in range(3))
+        P_vel[:, 0, 1] = P_vel[:, 1, 0] = P[:, COV_VE_VN]
     else:
-        variances = np.einsum("nii->ni", P[:, :9, :9])
+        variances = np.einsum("nii->ni", P[:, :ACC.stop, :ACC.stop])
         P_vel = P[:, VEL, VEL]
     if consider_m2 is not None:
         variances = variances.copy()

@@ -13,13 +13,12 @@ from __future__ import annotations
 import gtsam
 import numpy as np
 
-from phasefusion.model import N_STATES, VEL
+from phasefusion.model import MARGINAL_PAIRS, N_STATES, marginal_layout
 
 from .graph import chain_marginals, eliminate_in_time_order
 from .interval import A, IntervalGraph
 from .interval_kernels import recover_samples
 
-MARGINAL_PAIRS = np.array([(k, k) for k in range(N_STATES)] + [(VEL.start, VEL.start + 1)])
 FULL_PAIRS = np.array([(k, l) for k in range(N_STATES) for l in range(N_STATES)])
 COVARIANCES = ("marginal", "full")
 
@@ -31,11 +30,6 @@ def anchor_solution(built: IntervalGraph, values: gtsam.Values, graph: gtsam.Non
     graph = built.graph if graph is None else graph
     P, cross = chain_marginals(eliminate_in_time_order(graph, values), with_cross=True)
     return x, P, cross
-
-
-def marginal_layout(P: np.ndarray) -> np.ndarray:
-    """Full covariances (n, 12, 12) → the marginal layout (n, 13)."""
-    return P[:, MARGINAL_PAIRS[:, 0], MARGINAL_PAIRS[:, 1]]
 
 
 def sample_solution(built: IntervalGraph, x_anchor: np.ndarray, P_anchor: np.ndarray, cross: np.ndarray,

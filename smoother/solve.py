@@ -15,11 +15,11 @@ import numpy as np
 import pandas as pd
 from tqdm.auto import tqdm
 
-from phasefusion.kalman_baseline.fast import forward_filter_fast
-from phasefusion.problem import EstimationProblem, estimation_problem
 from phasefusion.accel_restore import Restoration
 from phasefusion.gnss.preprocess import Preprocessed, preprocess
-from phasefusion.model import StateModel
+from phasefusion.kalman_baseline.fast import forward_filter_fast
+from phasefusion.model import StateModel, marginal_layout
+from phasefusion.problem import EstimationProblem, estimation_problem
 from phasefusion.run import Run
 from phasefusion.tables import solution_table
 
@@ -27,7 +27,7 @@ from .graph import gauss_newton
 from .incremental import IncrementalResult, isam2_interval
 from .interval import build_interval_graph
 from .interval_layout import interval_layout
-from .recovery import anchor_solution, marginal_layout, sample_solution
+from .recovery import anchor_solution, sample_solution
 
 SOLVERS = ("batch", "isam2")
 

@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from phasefusion.kalman_baseline.fast import _propagate, filter_parameters, forward_filter_checkpointed
-from phasefusion.kalman_baseline.fast_rts import marginal_covariance, rts_backward, rts_smooth_fast
+from phasefusion.kalman_baseline.fast_rts import rts_backward, rts_smooth_fast
+from phasefusion.model import marginal_layout
 from phasefusion.kalman_baseline.filter import FilterResult, FilterStep, forward_filter
 from phasefusion.problem import EstimationProblem, estimation_problem
 from phasefusion.schedule import process_schedule
@@ -114,7 +115,7 @@ def test_marginal_layout_is_the_full_one(smoothed):
     differences, model, window, plain, (forward, x_s, P_s) = smoothed
     _, x_m, P_m = rts_smooth_fast(model, window, differences, covariance="marginal")
     np.testing.assert_array_equal(x_m, x_s)  # the same arithmetic, only fewer numbers kept
-    np.testing.assert_array_equal(P_m, marginal_covariance(P_s))
+    np.testing.assert_array_equal(P_m, marginal_layout(P_s))
 
 
 def test_backward_pass_equals_rts_over_the_compiled_steps(smoothed):

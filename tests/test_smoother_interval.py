@@ -12,7 +12,8 @@ from phasefusion.kalman_baseline.rts import rts_smooth
 from phasefusion.model import POS
 from phasefusion.smoother.graph import build_event_graph, chain_marginals, eliminate_in_time_order, gauss_newton, states
 from phasefusion.smoother.interval import A, build_interval_graph, recover_interval
-from phasefusion.smoother.recovery import anchor_solution, marginal_layout, sample_solution
+from phasefusion.model import marginal_layout
+from phasefusion.smoother.recovery import anchor_solution, sample_solution
 
 from .test_kalman_filter import _decimated, short_drive  # noqa: F401  (fixture)
 
