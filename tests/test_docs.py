@@ -244,3 +244,13 @@ def test_the_cli_reference_names_every_verb():
     verbs = cli_verbs()
     assert {"demo", "filter", "smooth"} <= set(verbs)  # the parser was read, not an empty list
     assert verbs_missing_from(CLI_PAGE.read_text(encoding="utf-8"), verbs) == []
+
+
+def test_the_cli_reference_and_the_simulation_page_name_every_scenario():
+    from phasefusion.sim.scenarios import SCENARIOS
+
+    assert {"paper", "realistic"} <= set(SCENARIOS)
+    usage = "{" + ",".join(sorted(SCENARIOS)) + "}"
+    assert usage in CLI_PAGE.read_text(encoding="utf-8"), f"docs/cli.md's simulate usage should read {usage}"
+    simulation = (CLI_PAGE.parent / "simulation.md").read_text(encoding="utf-8")
+    assert [name for name in SCENARIOS if f"`{name}`" not in simulation] == []

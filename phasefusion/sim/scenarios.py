@@ -11,6 +11,7 @@ outage     300   a drive with a full rover outage (8 s) and three satellites blo
 slips      300   cycle slips: 9/7, 1/1 and 1/0 without flags, flagged ones, one at the reference
 static     300   both antennas still
 model      30    truth drawn from the estimators' own state model (consistency checks)
+realistic  120   curves, lane changes, braking, with a real car's body tilt, lever arm, sensor errors
 =========  ====  =================================================================================
 """
 
@@ -22,9 +23,10 @@ import numpy as np
 
 from ..model import ACC, ACC_LF, POS, VEL, StateModel
 from ..rules import KMH_PER_MPS
-from .accelerometer import AccelerometerModel
+from .accelerometer import STANDARD_GRAVITY_MPS2, AccelerometerModel
 from .observables import Atmosphere, NoiseModel, Slip
 from .trajectory import DriveBuilder, Trajectory
+from .vehicle import SensorErrors, Suspension, VehiclePhysics
 
 KMH = 1.0 / KMH_PER_MPS
 MAX_LATERAL_MPS2 = 3.0  # turns are flown no harder than this
@@ -46,6 +48,8 @@ class Plan:
         sensor_force_mps2: (n, 2) what the accelerometer axes sense, where the scenario sets it
             (model scenario), instead of the force derived from the trajectory.
         a_lf_enu_mps2: (n, 2) true low-frequency acceleration states, where they exist.
+        vehicle: body tilt, lever arm and sensor errors; None for the older physics (the
+            accelerometer's own, without any of them).
         model_overrides: [model] table written to run.toml.
         notes: scenario facts for meta.json.
     """
@@ -62,6 +66,7 @@ class Plan:
     min_slip_elevation_deg: float = 35.0
     sensor_force_mps2: np.ndarray | None = None
     a_lf_enu_mps2: np.ndarray | None = None
+    vehicle: VehiclePhysics | None = None
 
 
 def _turn_duration(speed_mps: float, angle_rad: float) -> float:
@@ -246,7 +251,53 @@ def model(rng, duration_s, rate_hz) -> Plan:
     return plan
 
 
+RAD_PER_DEG_PER_G = np.radians(1.0) / STANDARD_GRAVITY_MPS2  # a tilt gain of 1°/g in rad per m/s²
+
+
+def _signed(rng, low: float, high: float) -> float:
+    """A magnitude uniform in [low, high] with a random sign."""
+    return float(rng.choice([-1.0, 1.0]) * rng.uniform(low, high))
+
+
+def _suspension(rng, low_deg_per_g: float, high_deg_per_g: float) -> Suspension:
+    return Suspension(gain_rad_per_mps2=rng.uniform(low_deg_per_g, high_deg_per_g) * RAD_PER_DEG_PER_G,
+                      natural_hz=rng.uniform(1.2, 1.8), damping_ratio=rng.uniform(0.3, 0.5))
+
+
+def _vehicle(rng) -> VehiclePhysics:
+    """A car's physics drawn within the ranges of production cars and MEMS accelerometers."""
+    return VehiclePhysics(
+        frame="body",
+        pitch=_suspension(rng, 1.0, 2.0),  # °/g of longitudinal acceleration
+        roll=_suspension(rng, 3.0, 6.0),  # °/g of lateral acceleration
+        lever_arm_m=(rng.uniform(0.3, 1.5), rng.uniform(-0.3, 0.3), rng.uniform(1.0, 1.6)),
+        sensor=SensorErrors(
+            scale_factor=tuple(_signed(rng, 0.003, 0.01) for _ in range(2)),
+            cross_axis_rad=tuple(np.radians(_signed(rng, 0.2, 0.5)) for _ in range(4)),
+            drift_sigma_mps2=rng.uniform(0.002, 0.005), drift_time_s=rng.uniform(60.0, 300.0),
+        ),
+    )
+
+
+def realistic(rng, duration_s, rate_hz) -> Plan:
+    """A drive with curves, lane changes, accelerating and braking, and every vehicle effect on."""
+    b = DriveBuilder(rate_hz, heading_rad=rng.uniform(-np.pi, np.pi))
+    b.hold(5.0).change_speed(rng.uniform(60, 80) * KMH, rng.uniform(2.0, 3.0)).hold(rng.uniform(3, 6))
+    curve = np.radians(_signed(rng, 30.0, 60.0))
+    b.turn(curve, _turn_duration(b.speed_mps, curve)).hold(rng.uniform(2, 4))
+    b.lane_change(rng.choice([-3.5, 3.5]), rng.uniform(4, 6)).hold(rng.uniform(2, 4))
+    b.change_speed(rng.uniform(25, 35) * KMH, rng.uniform(3.0, 4.0))  # braking before a junction
+    junction = np.sign(rng.uniform(-1, 1)) * np.pi / 2
+    b.turn(junction, _turn_duration(b.speed_mps, junction))
+    b.change_speed(rng.uniform(50, 70) * KMH, rng.uniform(2.0, 3.0))
+    _drive(b, rng, duration_s - 30.0, top_kmh=90.0, stops=0.1, lane_changes=0.3)
+    plan = Plan(_finish(b, duration_s, rng), _accelerometer(rng), atmosphere=_atmosphere(rng))
+    plan.vehicle = _vehicle(rng)
+    return plan
+
+
 SCENARIOS = {
     "paper": (paper, 900.0), "crash": (crash, 60.0), "city": (city, 300.0), "outage": (outage, 300.0),
     "slips": (slips, 300.0), "static": (static, 300.0), "model": (model, 30.0),
+    "realistic": (realistic, 120.0),
 }

@@ -2,9 +2,11 @@
 
 Written: ``run.toml``, ``base.obs`` and ``rover.obs`` (RINEX 3.04), ``brdc.nav`` (RINEX 3.04),
 ``accel.parquet``, ``truth.parquet`` (the solution format's truth columns plus ``heading_deg``,
-the vehicle's forward axis from East CCW, and for the model scenario the true low-frequency
-accelerations ``alf_e_mps2 alf_n_mps2``; ``grade``, the road's slope du/ds) and ``meta.json`` (everything injected and every true
-parameter). The same scenario, seed and options give byte-identical files.
+the vehicle's forward axis from East CCW; ``grade``, the road's slope du/ds; for the model scenario
+the true low-frequency accelerations ``alf_e_mps2 alf_n_mps2``; with vehicle physics the body's
+``pitch_deg roll_deg`` and the sensor's whole output bias ``accel_bias_x_mps2 accel_bias_y_mps2``)
+and ``meta.json`` (everything injected and every true parameter, with vehicle physics a "vehicle"
+section). The same scenario, seed and options give byte-identical files.
 """
 
 from __future__ import annotations
@@ -35,6 +37,7 @@ from .constellation import nominal_constellation
 from .observables import Clock, ReceiverSetup, simulate_receiver
 from .rinex_write import ObsRecords, navigation_text, observation_text, quantize_ephemeris
 from .scenarios import SCENARIOS, Plan
+from .vehicle import body_motion, gauss_markov_drift, sensed_force
 
 # The paper's test site and day: SP, Borås, Sweden, 17 November 2008, 13:00 (GPS time)
 REFERENCE_LAT_DEG, REFERENCE_LON_DEG, REFERENCE_H_M = 57.7210, 12.9401, 190.0
@@ -204,9 +207,14 @@ def simulate(scenario: str, seed: int, out_dir: str | os.PathLike, options: Simu
                                        TRACKING_MASK_DEG, rng)
     bar.update()
 
-    accel = None
+    accel, sensor_truth = None, {}
     if plan.accelerometer is not None:
-        accel = accelerometer_samples(traj, plan.accelerometer, rng_accel, force=plan.sensor_force_mps2)
+        force = plan.sensor_force_mps2
+        if plan.vehicle is not None:
+            force = sensed_force(traj, plan.vehicle, plan.accelerometer.mounting_yaw_rad)
+        accel = accelerometer_samples(traj, plan.accelerometer, rng_accel, force=force)
+        if plan.vehicle is not None:
+            accel, sensor_truth = _vehicle_errors(plan, accel, rng_accel)
     bar.update()
 
     out.mkdir(parents=True, exist_ok=True)
@@ -215,7 +223,7 @@ def simulate(scenario: str, seed: int, out_dir: str | os.PathLike, options: Simu
     staging.mkdir()
     try:
         names = _write_files(staging, plan, eph, sims, setups, accel, frame, t0_s, options, base_rate,
-                             scenario, seed, duration, bar)
+                             scenario, seed, duration, bar, sensor_truth)
         for name in names:  # meta.json last: its presence says the folder is complete
             os.replace(staging / name, out / name)
     finally:
@@ -224,8 +232,19 @@ def simulate(scenario: str, seed: int, out_dir: str | os.PathLike, options: Simu
     return SimulatedRun(out / "run.toml", sims, {k: v.epoch_tags_rel_s for k, v in setups.items()}, t0_s)
 
 
+def _vehicle_errors(plan: Plan, accel: np.ndarray, rng: np.random.Generator):
+    """The drift added to the samples, and the truth columns of what the sensor and body did."""
+    traj, vehicle = plan.trajectory, plan.vehicle
+    drift = gauss_markov_drift(traj.n, traj.rate_hz, vehicle.sensor, rng)
+    motion = body_motion(traj, vehicle)
+    bias = drift + np.asarray(plan.accelerometer.bias_mps2)
+    columns = {"pitch_deg": np.degrees(motion.pitch_rad), "roll_deg": np.degrees(motion.roll_rad),
+               "accel_bias_x_mps2": bias[:, 0], "accel_bias_y_mps2": bias[:, 1]}
+    return accel + drift, columns
+
+
 def _write_files(folder, plan, eph, sims, setups, accel, frame, t0_s, options, base_rate, scenario, seed,
-                 duration, bar):
+                 duration, bar, sensor_truth):
     klobuchar_alpha = (1.1176e-08, 7.4506e-09, -5.9605e-08, -5.9605e-08)
     klobuchar_beta = (9.0112e04, 0.0, -1.9661e05, -6.5536e04)
     (folder / "brdc.nav").write_text(navigation_text(eph, klobuchar_alpha, klobuchar_beta))
@@ -239,7 +258,10 @@ def _write_files(folder, plan, eph, sims, setups, accel, frame, t0_s, options, b
     bar.update()
 
     names = ["brdc.nav", "rover.obs", "base.obs", "truth.parquet"]
-    _truth_table(plan, t0_s).to_parquet(folder / "truth.parquet", index=False)
+    truth = _truth_table(plan, t0_s)
+    for name, column in sensor_truth.items():  # the sensor's true attitude and bias (vehicle physics only)
+        truth[name] = column
+    truth.to_parquet(folder / "truth.parquet", index=False)
     run = {
         "reference": {"obs": "base.obs", "position_ecef_m": frame.origin_ecef_m.tolist()},
         "rover": {"obs": "rover.obs"},
@@ -284,6 +306,8 @@ def _write_files(folder, plan, eph, sims, setups, accel, frame, t0_s, options, b
         "accelerometer": plan.accelerometer, "theta_deg": plan.theta_deg,
         "model_parameters": plan.model_overrides, "notes": plan.notes,
     }
+    if plan.vehicle is not None:  # every drawn effect, so that what the sensor felt can be re-derived
+        meta["vehicle"] = plan.vehicle
     (folder / "meta.json").write_text(json.dumps(_jsonable(meta), indent=1, sort_keys=True) + "\n")
     names.append("meta.json")
     bar.update()
