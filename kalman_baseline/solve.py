@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
+from scipy import stats
 
 from phasefusion.accel_restore import Restoration
 from phasefusion.gnss.preprocess import Preprocessed, preprocess
@@ -63,17 +64,39 @@ def summary_lines(fr: FilterRun) -> list[str]:
     table, result = fr.solution, fr.result
     counts = table["status"].value_counts()
     u95 = 2.0 * table["sd_speed_kmh"]
-    nis = result.nis / np.maximum(result.nis_dof, 1)
     kind = "RTS-smoothed" if fr.smoothed else "filtered"
     return [
         f"samples   {len(table)} {kind}, {table.gps_time_s.iloc[-1] - table.gps_time_s.iloc[0]:.3f} s",
-        f"gnss      {len(result.gnss_t_rel_s)} fixed epochs used; mean NIS per measurement {np.mean(nis):.2f}",
+        f"gnss      {len(result.gnss_t_rel_s)} fixed epochs used; {nis_summary(result.nis, result.nis_dof)}",
         "status    " + ", ".join(f"{k} {int(counts.get(k, 0))}" for k in ("fixed", "coast", "init")),
         f"speed     expanded uncertainty (k=2) median {np.median(u95):.3f} km/h, 95th percentile "
         f"{np.percentile(u95, 95):.3f} km/h (the paper: ±0.2 km/h)",
         f"position  median σ east {1e3 * np.median(table.sd_e_m):.1f} mm, north {1e3 * np.median(table.sd_n_m):.1f} mm, "
         f"up {1e3 * np.median(table.sd_u_m):.1f} mm",
     ] + ([] if fr.restoration is None else [restoration_line(fr.restoration)])
+
+
+NIS_PERCENTILE = 95.0
+
+
+def nis_summary(nis: np.ndarray, dof: np.ndarray) -> str:
+    """The GNSS epochs' NIS per measurement, NIS/m for m rows, as a distribution: its median and
+    95th percentile beside those of χ²_m/m, what an honest filter gives at the epochs' median m.
+
+    A mean is what one start-up epoch (or one bad fix) dominates; the median is not.
+
+    Args:
+        nis: (g,) yᵀS⁻¹y per epoch; dof: (g,) its number of rows m.
+    """
+    nis, dof = np.asarray(nis, float), np.asarray(dof, float)
+    if nis.size == 0:
+        return "no NIS (no GNSS update)"
+    per_row = nis / np.maximum(dof, 1.0)
+    m = float(np.median(dof))
+    honest = stats.chi2.ppf([0.5, NIS_PERCENTILE / 100.0], m) / m
+    return (f"NIS per measurement median {np.median(per_row):.2f}, {NIS_PERCENTILE:.0f}th percentile "
+            f"{np.percentile(per_row, NIS_PERCENTILE):.2f} (an honest filter: {honest[0]:.2f}, {honest[1]:.2f} "
+            f"at {m:.0f} rows)")
 
 
 def restoration_line(r: Restoration) -> str:

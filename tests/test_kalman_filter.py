@@ -1,15 +1,18 @@
 """The paper's forward filter: the RTS pass equals a dense solve, the fast path equals the plain one,
 and on simulated drives errors sit inside their σ."""
 
+import re
+
 import numpy as np
 import pandas as pd
 import pytest
+from scipy import stats
 
 from phasefusion.kalman_baseline.fast import forward_filter_fast
 from phasefusion.kalman_baseline.filter import forward_filter
 from phasefusion.problem import EstimationProblem, course_theta_rad, estimation_problem
 from phasefusion.kalman_baseline.rts import rts_smooth
-from phasefusion.kalman_baseline.solve import filter_run
+from phasefusion.kalman_baseline.solve import filter_run, nis_summary
 from phasefusion import cli
 from phasefusion.gnss.preprocess import preprocess
 from phasefusion.model import N_STATES
@@ -327,3 +330,31 @@ def test_a_window_cuts_samples_epochs_and_couplings_alike(short_drive):
     expected = t_gnss[(t_gnss >= 10.0) & (t_gnss < 12.0) & ~((t_gnss >= 10.5) & (t_gnss < 11.0))]
     assert np.array_equal(window.gnss_t_rel_s, expected) and expected.size == 30  # 40 epochs at 20 Hz, 10 cut
     assert window.restoration is None and window.bridge_lf_sigma_mps2 is None
+
+
+NIS_EPOCHS = 4000  # χ² draws: the median's sampling error is then about 0.01 of a unit NIS
+NIS_ROWS = 14
+ATOL_NIS_MEDIAN = 0.03
+
+
+def _nis_figures(line: str) -> tuple[float, float, float, float]:
+    """(median, 95th percentile, honest median, honest 95th) read back from ``nis_summary``'s line."""
+    numbers = [float(v) for v in re.findall(r"\d+\.\d+", line)]
+    return numbers[0], numbers[1], numbers[2], numbers[3]
+
+
+def test_the_nis_summary_is_a_distribution_that_one_startup_epoch_cannot_move():
+    """NIS of an honest filter is χ²_m: its median and 95th percentile per row are those of χ²_m/m,
+    and one epoch of NIS 10⁴ (the start-up) leaves them where they are, which the mean would not."""
+    rng = np.random.default_rng(16)
+    nis = rng.chisquare(NIS_ROWS, NIS_EPOCHS)
+    dof = np.full(NIS_EPOCHS, NIS_ROWS)
+    median, p95, honest_median, honest_p95 = _nis_figures(nis_summary(nis, dof))
+    assert honest_median == pytest.approx(stats.chi2.median(NIS_ROWS) / NIS_ROWS, abs=0.005)
+    assert honest_p95 == pytest.approx(stats.chi2.ppf(0.95, NIS_ROWS) / NIS_ROWS, abs=0.005)
+    assert median == pytest.approx(honest_median, abs=ATOL_NIS_MEDIAN)
+    assert p95 == pytest.approx(honest_p95, abs=3 * ATOL_NIS_MEDIAN)
+    nis[0] = 1e4
+    assert _nis_figures(nis_summary(nis, dof))[0] == pytest.approx(median, abs=0.01)
+    assert np.mean(nis / dof) > honest_median + 0.1  # what the mean printed would have said
+    assert nis_summary(np.empty(0), np.empty(0)) == "no NIS (no GNSS update)"
