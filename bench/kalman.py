@@ -31,7 +31,6 @@ from phasefusion.kalman_baseline.filter import forward_filter, gnss_linearizatio
 from phasefusion.problem import EstimationProblem, estimation_problem
 from phasefusion.kalman_baseline.rts import rts_smooth
 from phasefusion.gnss.preprocess import preprocess
-from phasefusion.measurements import accelerometer_r
 from phasefusion.run import load_run
 from phasefusion.sim.simulate import simulate
 
@@ -49,12 +48,12 @@ def _filterpy(model, inputs: EstimationProblem):
     kf.x, kf.P = inputs.initial_state(model, t)
     events = sorted([(g.t_rel_s, 1, j) for j, g in enumerate(inputs.gnss)]
                     + [(s, 0, i) for i, s in enumerate(inputs.accel_t_rel_s)])
-    R_acc = accelerometer_r(model)
     for s, kind, index in events:
         kf.F, kf.Q = model.discretize(max(s - t, 0.0))
         kf.predict()
         if kind == 0:
-            kf.update(inputs.accel_enu_mps2[index], R=R_acc, H=inputs.accel_h(index))
+            lin = inputs.accelerometer(model, kf.x, index)
+            kf.update(inputs.accel_enu_mps2[index], R=lin.R, H=lin.H)
         else:
             H, z_lin, R = gnss_linearization(model, kf.x, inputs.gnss[index])
             kf.update(z_lin, R=R, H=H)

@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.linalg
 
-from phasefusion.measurements import accelerometer_r, double_difference, single_difference
+from phasefusion.measurements import double_difference, single_difference
 from phasefusion.model import N_STATES, StateModel
 from phasefusion.problem import ACCEL, GNSS, EstimationProblem
 from phasefusion.rules import gap_threshold_s
@@ -120,7 +120,6 @@ def forward_filter(model: StateModel, inputs: EstimationProblem, differences: st
     gnss_only = inputs.accel_t_rel_s is None
     t_prev = events[0][0]
     x, P = inputs.initial_state(model, t_prev)
-    R_acc = accelerometer_r(model)
     out_t, out_x, out_P, out_status, steps = [], [], [], [], []
     nis, nis_dof, gnss_t = [], [], []
     neg2_log_likelihood = 0.0
@@ -130,7 +129,8 @@ def forward_filter(model: StateModel, inputs: EstimationProblem, differences: st
         x_pred = Phi @ x  # eq. (9), (11)
         P_pred = Phi @ P @ Phi.T + Q  # eq. (18)
         if kind == ACCEL:
-            H, z_lin, R = inputs.accel_h(index), inputs.accel_enu_mps2[index], R_acc  # linear: z_lin = z
+            lin = inputs.accelerometer(model, x_pred, index)
+            H, z_lin, R = lin.H, inputs.accel_enu_mps2[index], lin.R  # linear: z_lin = z - h(x̄) + H x̄ = z
         else:
             H, z_lin, R = gnss_linearization(model, x_pred, inputs.gnss[index], differences)
         x, P, s, logdet = _update(x_pred, P_pred, H, z_lin - H @ x_pred, R)

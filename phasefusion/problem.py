@@ -24,7 +24,7 @@ from .accel_restore import (
 )
 from .errors import PhasefusionError
 from .gnss.preprocess import Preprocessed, run_options
-from .measurements import accelerometer_h, rotate_accelerometer
+from .measurements import Linearization, accelerometer, rotate_accelerometer
 from .model import N_STATES, POS, VEL, StateModel
 from .run import Run
 from .standstill import standstill_epochs
@@ -160,10 +160,11 @@ class EstimationProblem:
             P0[VEL, VEL] = MAX_SPEED_MPS**2 * np.eye(3)
         return x0, P0
 
-    def accel_h(self, index: int) -> np.ndarray:
-        """(2, 12) H of accelerometer sample ``index``, its grade coupling on v_u included."""
+    def accelerometer(self, model: StateModel, x: np.ndarray, index: int) -> Linearization:
+        """h(x), H (2, 12) and R (2, 2) of accelerometer sample ``index`` (its grade coupling on v_u
+        included): ``measurements.accelerometer``, the one model every estimator's update takes."""
         coupling = self.accel_grade_coupling_per_s
-        return accelerometer_h(None if coupling is None else coupling[index])
+        return accelerometer(model, x, None if coupling is None else coupling[index])
 
     def __post_init__(self):
         for name in ("bridge_lf_sigma_mps2", "bridge_lf_rate_per_s"):

@@ -20,7 +20,6 @@ from dataclasses import dataclass
 import gtsam
 import numpy as np
 
-from phasefusion.measurements import accelerometer_r
 from phasefusion.model import N_STATES, POS, StateModel
 from phasefusion.problem import ACCEL, EstimationProblem
 from phasefusion.schedule import process_schedule
@@ -83,7 +82,6 @@ def build_event_graph(model: StateModel, inputs: EstimationProblem, initial_stat
     graph = gtsam.NonlinearFactorGraph()
     initial = gtsam.Values()
     graph.add(gtsam.PriorFactorVector(X(0), x0, gtsam.noiseModel.Gaussian.Covariance(P0)))
-    R_acc = accelerometer_r(model)
     output = np.full(times.size, -1)
     gnss_only = inputs.accel_t_rel_s is None
     n_out = 0
@@ -98,7 +96,8 @@ def build_event_graph(model: StateModel, inputs: EstimationProblem, initial_stat
                 graph.add(_linear([(X(k - 1), -np.eye(N_STATES)), (X(k), np.eye(N_STATES))], np.zeros(N_STATES),
                                   1e-18 * np.eye(N_STATES)))
         if kind == ACCEL:
-            graph.add(_linear([(X(k), inputs.accel_h(index))], inputs.accel_enu_mps2[index], R_acc))
+            lin = inputs.accelerometer(model, np.zeros(N_STATES), index)  # linear: H and R at any x
+            graph.add(_linear([(X(k), lin.H)], inputs.accel_enu_mps2[index], lin.R))
             output[k] = n_out
             n_out += 1
         else:

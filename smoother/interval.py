@@ -21,7 +21,6 @@ from dataclasses import dataclass, field
 import gtsam
 import numpy as np
 
-from phasefusion.measurements import accelerometer_r
 from phasefusion.model import N_STATES, StateModel
 from phasefusion.problem import EstimationProblem
 from phasefusion.schedule import process_schedule
@@ -87,8 +86,9 @@ def _container(factor: gtsam.JacobianFactor, keys) -> gtsam.LinearContainerFacto
 
 def _accel(model, key, inputs: EstimationProblem, index: int):
     """Accelerometer sample ``index`` on state ``key`` (its grade coupling on v_u included)."""
-    W = _whitened(accelerometer_r(model))
-    return gtsam.JacobianFactor(key, W @ inputs.accel_h(index), W @ inputs.accel_enu_mps2[index],
+    lin = inputs.accelerometer(model, np.zeros(N_STATES), index)  # linear: H and R at any x
+    W = _whitened(lin.R)
+    return gtsam.JacobianFactor(key, W @ lin.H, W @ inputs.accel_enu_mps2[index],
                                 gtsam.noiseModel.Unit.Create(2))
 
 
