@@ -171,17 +171,20 @@ class Preprocessed:
         measurements: one row per epoch × satellite × frequency (see ``MEASUREMENT_COLUMNS``).
         epochs: one row per paired epoch: times, clocks, the epoch-wise baseline, status, and the σ
             the atmosphere fits' uncertainty alone gives that baseline (``consider_sd_<e|n|u>_m``).
-        slips: the slips found, in time order of detection (``DetectedSlip``).
         facts: QC figures (``PreprocessFacts``).
         t0_s: whole GPS second all ``t_rel_s`` count from; frame: the ENU frame at the reference.
     """
 
     measurements: pd.DataFrame
     epochs: pd.DataFrame
-    slips: list[DetectedSlip]
     facts: PreprocessFacts
     t0_s: float
     frame: LocalFrame
+
+    @property
+    def slips(self) -> list[DetectedSlip]:
+        """The slips found, in time order of detection: ``facts.slips``, the one record of them."""
+        return list(self.facts.slips)
 
     def consider_variance_m2(self, t_rel_s) -> np.ndarray:
         """(n, 3) the variance the atmosphere fits leave in a position at times t_rel_s (ENU, m²):
@@ -547,7 +550,7 @@ def preprocess(run: Run, options: PreprocessOptions | None = None, progress=None
     epochs = _epoch_table(paired, sd, baseline, baseline_sigma, amb, fixed & masked, consider_sd)
     facts = _facts(rover, reference, paired, sd, epochs, slips, detection, enough, no_ephemeris,
                    reference_code_offset, nav, iono_fit, tropo_fit)
-    return Preprocessed(measurements, epochs, slips, facts, paired.t0_s, frame)
+    return Preprocessed(measurements, epochs, facts, paired.t0_s, frame)
 
 
 def _measurement_table(sd, corrected, var_phase, ambiguity, fixed, detection, amb, times, paired, frame):
