@@ -21,7 +21,7 @@ from tqdm.auto import tqdm
 from phasefusion.atomic import atomic_path
 from phasefusion.errors import PhasefusionError, PhasefusionWarning
 from phasefusion.gnss.preprocess import Preprocessed, accelerometer_mode, preprocess
-from phasefusion.kalman_baseline.solve import filter_run
+from phasefusion.kalman_baseline.solve import filter_run, u95_context
 from phasefusion.model import StateModel
 from phasefusion.problem import EstimationProblem, estimation_problem
 from phasefusion.run import Run, load_run, read_model_file
@@ -31,7 +31,7 @@ from phasefusion.tuning import identify_run
 
 from . import figures as F
 from .metrics import against_truth, sd_summary, u95_speed_kmh, without_truth
-from .report import PAPER_U95_SPEED_KMH, write_report
+from .report import write_report
 
 ESTIMATORS = ("filter", "batch", "isam2")
 _NAME = re.compile(r"^[A-Za-z0-9_]+$")
@@ -115,7 +115,8 @@ def _figures(out: Path, solutions: dict, truth, pre: Preprocessed, tuning) -> li
     return made
 
 
-def _facts(run: Run, pre: Preprocessed, solutions: dict, sources: dict, seconds: dict, model_source: str) -> dict:
+def _facts(run: Run, pre: Preprocessed, solutions: dict, sources: dict, seconds: dict, model_source: str,
+           untuned: bool) -> dict:
     first = next(iter(solutions.values()))
     t = first.gps_time_s.to_numpy()
     facts = {
@@ -126,7 +127,7 @@ def _facts(run: Run, pre: Preprocessed, solutions: dict, sources: dict, seconds:
         "satellites": len(pre.facts.satellites), "slips": len(pre.slips),
         "fix_ratio": float(pre.facts.fix_ratio),
         "accelerometer_samples": 0 if run.accel is None else len(run.accel),
-        "truth": run.truth is not None, "model": model_source,
+        "truth": run.truth is not None, "model": model_source, "model_untuned": untuned,
         "reference_position": run.reference_position_source,
     }
     for name in solutions:
@@ -229,7 +230,7 @@ def compare_run(run_toml, out_dir, solutions: dict | None = None, model=None, es
             saved.append(write_table(tables[name], out / f"solution_{name}.parquet"))
     tables = {name: tables[name] for name in names}
     model_source = "the run's" if model is None else ("given" if isinstance(model, StateModel) else str(model))
-    facts = _facts(run, pre, tables, sources, seconds, model_source)
+    facts = _facts(run, pre, tables, sources, seconds, model_source, state_model.untuned)
     metrics = {"run": facts, "truth": run.truth is not None,
                "estimators": {name: _estimator_metrics(table, run.truth, solutions.get(name, name))
                               for name, table in tables.items()},
@@ -247,7 +248,7 @@ def headline_lines(metrics: dict) -> list[str]:
     """A few lines for the terminal: per estimator its errors, coverage, NEES and the speed's U95."""
     lines = []
     for name, m in metrics["estimators"].items():
-        u95 = f"U95(speed) ±{m['u95_speed_kmh']:.3f} km/h (the paper ±{PAPER_U95_SPEED_KMH:.1f})"
+        u95 = f"U95(speed) ±{m['u95_speed_kmh']:.3f} km/h ({u95_context(metrics['run'].get('model_untuned', False))})"
         c = m["columns"]
         if metrics["truth"]:
             nees = m["nees"]["position"]

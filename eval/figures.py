@@ -20,7 +20,7 @@ import pandas as pd
 from phasefusion.atomic import atomic_path
 from phasefusion.gnss.preprocess import Preprocessed
 from phasefusion.gnss.qc import write_plots as qc_plots
-from phasefusion.rules import gaps_after
+from phasefusion.rules import PAPER_U95_SPEED_KMH, gaps_after
 from phasefusion.tuning import write_plots as tuning_plots
 
 from .metrics import truth_at
@@ -28,7 +28,6 @@ from .metrics import truth_at
 MAX_POINTS = 4_000  # per plotted series: enough to draw a 15 min drive's features on a 1200-pixel axis
 DPI = 110
 SECTION_S = 0.1  # the paper's Fig. 3 shows a 100 ms section
-PAPER_U95_SPEED_KMH = 0.2  # the paper: expanded uncertainty of speed about ±0.2 km/h at k = 2
 EXTENT_PERCENTILE = 98.0  # error panels are scaled to this percentile of max(|error|, 2σ)
 Z_CLIP = 5.0  # normalised errors beyond ±5 are drawn in the outermost bins
 STYLE = {"filter": dict(color="tab:orange", ls="-"), "batch": dict(color="tab:blue", ls="-"),

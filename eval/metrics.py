@@ -8,9 +8,10 @@ Samples at 1 kHz are anything but independent (an error persists over many GNSS 
 band here — of a NEES mean (``nees_band``) and of a k = 2 coverage (``coverage_band``) — counts
 the *effective* samples ``n_eff = n / τ_int``, τ_int the integrated autocorrelation time of the
 series (``integrated_autocorrelation_time``). A drive shorter than a few correlation times has an
-n_eff of a few and a correspondingly wide band. Coverage, RMS and median σ are also given standing
-and moving (``REGIMES``): a pooled coverage can blend a σ too large at a standstill with one too
-small in motion.
+n_eff of a few and a correspondingly wide band. A pooled coverage can blend a σ too large at a
+standstill with one too small in motion, and a σ honest on the cruise can be too small in the turns: coverage, RMS and
+median σ are also given per driving regime (``REGIMES``, ``phasefusion.rules.driving_regimes``:
+standing, moving, and moving's three parts cruising, braking-accelerating and turning).
 """
 
 from __future__ import annotations
@@ -23,7 +24,8 @@ from scipy import stats
 
 from phasefusion.errors import PhasefusionError
 # COVERAGE_FACTOR and HONEST_COVERAGE stay importable from here (the rules' own names)
-from phasefusion.rules import COVERAGE_FACTOR, HONEST_COVERAGE, STANDSTILL_SPEED_KMH
+from phasefusion.rules import (COVERAGE_FACTOR, DRIVING_REGIMES, HONEST_COVERAGE, STANDSTILL_SPEED_KMH,
+                              driving_regimes)
 from phasefusion.tables import QUANTITY_COLUMNS, STATUS_VALUES
 
 BLOCKS = {"position": ("e_m", "n_m", "u_m"), "velocity": ("ve_mps", "vn_mps", "vu_mps")}
@@ -34,7 +36,7 @@ TIME_TOLERANCE_S = 1e-6  # a solution time this close to the truth's ends counts
 SD_PERCENTILE = 95.0
 # a sample whose true horizontal speed (the truth's speed_kmh column) is below this stands
 STANDING_SPEED_KMH = STANDSTILL_SPEED_KMH
-REGIMES = ("standing", "moving")
+REGIMES = DRIVING_REGIMES
 
 
 def _times(table: pd.DataFrame) -> np.ndarray:
@@ -132,9 +134,10 @@ def against_truth(solution: pd.DataFrame, truth: pd.DataFrame, *, source=None) -
         |e| ≤ 2σ), "coverage_k2_n_eff" and "coverage_k2_band" (``coverage_band``), "median_sd"}},
         "nees": {"position"|"velocity": {"mean", "lower", "upper", "dof", "dim", "n_eff",
         "correlation_time_s"}}, "u95_speed_kmh": median 2σ of speed, "samples": n,
-        "regimes": {"standing"|"moving": {"samples", "columns": {col: {"coverage_k2", "rms",
-        "median_sd"}}}} (standing: the truth's speed_kmh below ``STANDING_SPEED_KMH``; ``columns``
-        empty where the regime has no sample)}.
+        "regimes": {regime of ``REGIMES``: {"samples", "columns": {col: {"coverage_k2", "rms",
+        "median_sd"}}}} (standing: the truth's speed_kmh below ``STANDING_SPEED_KMH``; the moving
+        samples split by the truth's horizontal acceleration, ``phasefusion.rules.driving_regimes``;
+        ``columns`` empty where the regime has no sample)}.
 
     Raises:
         PhasefusionError: the solution's times reach outside the truth, or do not overlap it.
@@ -161,9 +164,15 @@ def against_truth(solution: pd.DataFrame, truth: pd.DataFrame, *, source=None) -
     nees = {block: _nees_block(np.column_stack([errors[c] for c in cols]), np.column_stack([sds[c] for c in cols]),
                                step_s, source)
             for block, cols in BLOCKS.items()}
-    standing = expected["speed_kmh"].to_numpy() < STANDING_SPEED_KMH  # in the column's own unit
     return {"columns": columns, "nees": nees, "u95_speed_kmh": u95_speed_kmh(solution), "samples": int(t.size),
-            "regimes": {name: _regime(errors, sds, mask) for name, mask in zip(REGIMES, (standing, ~standing))}}
+            "regimes": {name: _regime(errors, sds, mask) for name, mask in _truth_regimes(expected).items()}}
+
+
+def _truth_regimes(expected: pd.DataFrame) -> dict:
+    """``driving_regimes`` of the truth at the solution's times, standing by its speed_kmh column."""
+    standing = expected["speed_kmh"].to_numpy() < STANDING_SPEED_KMH  # in the column's own unit
+    return driving_regimes(*(expected[c].to_numpy() for c in ("ve_mps", "vn_mps", "ae_mps2", "an_mps2")),
+                           standing=standing)
 
 
 def _regime(errors: dict, sds: dict, mask: np.ndarray) -> dict:

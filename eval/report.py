@@ -1,8 +1,8 @@
 """``report.html``: one self-contained page (figures as base64 PNG data URIs, inline CSS, no network).
 
 Sections: run facts; the speed's expanded uncertainty U95 beside the paper's ±0.2 km/h; against the
-truth (when there is one) the k = 2 coverage table (``id="coverage"``) and the same standing and
-moving (``id="coverage-regimes"``), the error table (``id="rms"``) and the NEES table with its χ²
+truth (when there is one) the k = 2 coverage table (``id="coverage"``) and the same per driving
+regime (``id="coverage-regimes"``), the error table (``id="rms"``) and the NEES table with its χ²
 bands (``id="nees"``); the estimators against each other (``id="differences"``), their σ and status;
 then every figure with its caption. Plain HTML5 that any browser (headless Chromium included)
 renders without scripts.
@@ -17,12 +17,12 @@ from pathlib import Path
 
 from phasefusion.atomic import atomic_path
 from phasefusion.errors import PhasefusionError
+from phasefusion.kalman_baseline.solve import u95_context
 from phasefusion.eval.metrics import REGIMES, STANDING_SPEED_KMH
-from phasefusion.rules import HONEST_COVERAGE
+from phasefusion.rules import HONEST_COVERAGE, MANOEUVRE_ACCELERATION_MPS2, PAPER_U95_SPEED_KMH
 from phasefusion.tables import QUANTITY_COLUMNS
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
-PAPER_U95_SPEED_KMH = 0.2
 COVERAGE_MARK = (0.90, 0.99)  # cells outside are marked: σ too small below, too large above
 # column → (label, factor to the shown unit, shown unit)
 UNITS = {"e_m": ("east", 1e3, "mm"), "n_m": ("north", 1e3, "mm"), "u_m": ("up", 1e3, "mm"),
@@ -70,7 +70,9 @@ def _facts_section(facts: dict) -> str:
     return "<h2>Run</h2>\n" + _table("facts", ["fact", "value"], rows)
 
 
-def _u95_section(estimators: dict) -> str:
+def _u95_section(estimators: dict, untuned: bool) -> str:
+    """U95 of speed per estimator beside the paper's figure; with the untuned defaults, a note that
+    their σ are conservative starting values and the comparison says nothing (``u95_context``)."""
     rows = []
     for name, m in estimators.items():
         u95 = m["u95_speed_kmh"]
@@ -78,7 +80,8 @@ def _u95_section(estimators: dict) -> str:
                      (f"±{PAPER_U95_SPEED_KMH:.1f}", "")])
     return ("<h2>Speed: expanded uncertainty</h2>\n"
             '<p class="note">U95 = median over the samples of 2σ(speed) (k = 2), km/h, beside the paper\'s '
-            "figure for its own drive.</p>\n"
+            "figure for its own drive." + (f" This run used the {_e(u95_context(True))}." if untuned else "")
+            + "</p>\n"
             + _table("u95", ["estimator", "U95 speed (km/h)", "the paper (km/h)"], rows))
 
 
@@ -134,29 +137,29 @@ def _truth_sections(estimators: dict) -> str:
 
 
 def _regime_section(estimators: dict) -> str:
-    """The coverage standing and moving (``phasefusion.eval.metrics.REGIMES``) of the estimators that record them
-    ("—" where an estimator's solution has no sample of a regime), or nothing when none does or no
-    estimator's run both stands and moves."""
+    """The coverage per driving regime (``phasefusion.eval.metrics.REGIMES``) of the estimators that
+    record them: one row per estimator and regime with samples, or nothing when no estimator's run
+    holds two of the four disjoint regimes (standing, cruising, braking-accelerating, turning)."""
     split = {n: f["regimes"] for n, f in estimators.items() if "regimes" in f}
-    if not any(all(r[regime]["samples"] for regime in REGIMES) for r in split.values()):
+    disjoint = [r for r in REGIMES if r != "moving"]
+    if not any(sum(bool(r.get(regime, {}).get("samples")) for regime in disjoint) >= 2 for r in split.values()):
         return ""
-
-    def cell(figures, column):
-        if not figures["samples"]:
-            return "—", ""
-        value = figures["columns"][column]["coverage_k2"]
-        return f"{100 * value:.1f} %", _coverage_class(value)
-
-    header = ["quantity"] + [f"{n} {regime}" for n in split for regime in REGIMES]
-    rows = [[(UNITS[c][0], "name")] + [cell(r[regime], c) for r in split.values() for regime in REGIMES]
-            for c in QUANTITY_COLUMNS]
-    counts = {n: tuple(r[regime]["samples"] for regime in REGIMES) for n, r in split.items()}
-    said = (f"{counts[next(iter(counts))][0]} and {counts[next(iter(counts))][1]} samples" if len(set(counts.values())) == 1
-            else "; ".join(f"{n}: {a} and {b} samples" for n, (a, b) in counts.items()))
-    return ("<h3>Standing and moving</h3>\n"
-            f'<p class="note">The same share over the samples where the true horizontal speed is below '
-            f"{STANDING_SPEED_KMH:.2f} km/h and over those where it is not ({said}): a coverage near 95 % can "
-            f"blend a σ too large at a standstill with one too small in motion. Marked outside "
+    header = ["estimator", "regime", "samples"] + [UNITS[c][0] for c in QUANTITY_COLUMNS]
+    rows = []
+    for name, regimes in split.items():
+        for regime in REGIMES:
+            figures = regimes.get(regime, {"samples": 0})
+            if not figures["samples"]:
+                continue
+            rows.append([(name, "name"), (regime, "name"), (str(figures["samples"]), "")]
+                        + [(f"{100 * figures['columns'][c]['coverage_k2']:.1f} %",
+                            _coverage_class(figures["columns"][c]["coverage_k2"])) for c in QUANTITY_COLUMNS])
+    return ("<h3>Per driving regime</h3>\n"
+            f'<p class="note">The same share over the samples of each regime of the truth: standing below '
+            f"{STANDING_SPEED_KMH:.2f} km/h; moving, and its three parts: turning where the horizontal acceleration "
+            f"across the course reaches {MANOEUVRE_ACCELERATION_MPS2:g} m/s², braking-accelerating where the one "
+            f"along it does, cruising otherwise. A coverage near 95 % can blend a σ too large at a standstill or "
+            f"on the cruise with one too small in the manoeuvres. Marked outside "
             f"{100 * COVERAGE_MARK[0]:.0f}–{100 * COVERAGE_MARK[1]:.0f} %.</p>\n"
             + _table("coverage-regimes", header, rows))
 
@@ -216,7 +219,7 @@ def write_report(folder: str | os.PathLike, metrics: dict, figures, facts: dict)
     folder.mkdir(parents=True, exist_ok=True)
     estimators = metrics["estimators"]
     title = f"phasefusion compare: {facts.get('run', '')}"
-    parts = [f"<h1>{_e(title)}</h1>\n", _facts_section(facts), _u95_section(estimators)]
+    parts = [f"<h1>{_e(title)}</h1>\n", _facts_section(facts), _u95_section(estimators, facts.get("model_untuned", False))]
     if metrics.get("truth"):
         parts.append(_truth_sections(estimators))
     else:

@@ -12,6 +12,7 @@ from phasefusion.accel_restore import Restoration
 from phasefusion.gnss.preprocess import Preprocessed, preprocess
 from phasefusion.model import StateModel
 from phasefusion.problem import EstimationProblem, estimation_problem
+from phasefusion.rules import PAPER_U95_SPEED_KMH
 from phasefusion.run import Run
 from phasefusion.tables import solution_table
 
@@ -59,8 +60,18 @@ def filter_run(run: Run, model: StateModel | None = None, smooth_rts: bool = Fal
     return FilterRun(table, result, pre, smooth_rts, inputs.restoration)
 
 
-def summary_lines(fr: FilterRun) -> list[str]:
-    """A few lines for the terminal: what went in, what came out, the uncertainty of speed."""
+def u95_context(untuned: bool) -> str:
+    """What a printed U95 of speed is set beside: the paper's ±0.2 km/h for a model identified on a
+    run (or given), a warning for the untuned defaults, whose σ are wide on purpose and say nothing
+    of that figure (``StateModel.untuned``)."""
+    if untuned:
+        return "untuned defaults: conservative starting values; `phasefusion tune` identifies this run's"
+    return f"the paper: ±{PAPER_U95_SPEED_KMH:.1f} km/h"
+
+
+def summary_lines(fr: FilterRun, untuned: bool = False) -> list[str]:
+    """A few lines for the terminal: what went in, what came out, the uncertainty of speed (set
+    beside ``u95_context(untuned)``)."""
     table, result = fr.solution, fr.result
     counts = table["status"].value_counts()
     u95 = 2.0 * table["sd_speed_kmh"]
@@ -70,7 +81,7 @@ def summary_lines(fr: FilterRun) -> list[str]:
         f"gnss      {len(result.gnss_t_rel_s)} fixed epochs used; {nis_summary(result.nis, result.nis_dof)}",
         "status    " + ", ".join(f"{k} {int(counts.get(k, 0))}" for k in ("fixed", "coast", "init")),
         f"speed     expanded uncertainty (k=2) median {np.median(u95):.3f} km/h, 95th percentile "
-        f"{np.percentile(u95, 95):.3f} km/h (the paper: ±0.2 km/h)",
+        f"{np.percentile(u95, 95):.3f} km/h ({u95_context(untuned)})",
         f"position  median σ east {1e3 * np.median(table.sd_e_m):.1f} mm, north {1e3 * np.median(table.sd_n_m):.1f} mm, "
         f"up {1e3 * np.median(table.sd_u_m):.1f} mm",
     ] + ([] if fr.restoration is None else restoration_lines(fr.restoration))

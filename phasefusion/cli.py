@@ -148,7 +148,7 @@ def _cmd_filter(args) -> int:
     model = _model_file(args.model, run)
     fr = filter_run(run, model, smooth_rts=args.smooth_rts, differences=args.differences)
     path = write_table(fr.solution, Path(args.out))
-    for line in summary_lines(fr):
+    for line in summary_lines(fr, untuned=model.untuned):
         print(line)
     print(f"wrote     {path}")
     return EXIT_OK
@@ -158,7 +158,7 @@ def _cmd_smooth(args) -> int:
     """The GTSAM smoother (interval graph, batch or iSAM2) → a solution file."""
     from pathlib import Path
 
-    from phasefusion.kalman_baseline.solve import restoration_lines
+    from phasefusion.kalman_baseline.solve import restoration_lines, u95_context
     from phasefusion.smoother.solve import smooth_run
 
     from .run import load_run
@@ -172,7 +172,7 @@ def _cmd_smooth(args) -> int:
     u95 = 2.0 * table["sd_speed_kmh"]
     print(f"samples   {len(table)} smoothed ({args.solver}, {sm.iterations} iteration(s)), "
           f"{table.gps_time_s.iloc[-1] - table.gps_time_s.iloc[0]:.3f} s")
-    print(f"speed     expanded uncertainty (k=2) median {np.median(u95):.3f} km/h (the paper: ±0.2 km/h)")
+    print(f"speed     expanded uncertainty (k=2) median {np.median(u95):.3f} km/h ({u95_context(model.untuned)})")
     print(f"position  median σ east {1e3 * np.median(table.sd_e_m):.1f} mm, north {1e3 * np.median(table.sd_n_m):.1f} mm, "
           f"up {1e3 * np.median(table.sd_u_m):.1f} mm")
     if sm.restoration is not None:

@@ -30,6 +30,10 @@ ACC = slice(6, 9)
 ACC_LF = slice(9, 11)
 CLOCK = 11
 AXIS_FIELDS = ("accel_rw_psd_m2ps5", "standstill_rw_ratio")  # parameters given per axis E, N, U
+# the noise parameters ``phasefusion tune`` identifies (``Tuning.apply``): a model with all of them
+# at their defaults has not been identified on any run (``StateModel.untuned``)
+TUNED_FIELDS = ("accel_rw_psd_m2ps5", "standstill_rw_ratio", "standstill_lf_ratio", "lf_rate_per_s", "lf_sigma_mps2",
+                "accel_sigma_mps2", "phase_sigma_m", "phase_sigma_elev_m", "phase_sigma_l2_ratio")
 
 STATE_NAMES = (
     "r_e", "r_n", "r_u", "v_e", "v_n", "v_u", "a_e", "a_n", "a_u", "a_lf_e", "a_lf_n", "tau",
@@ -115,6 +119,13 @@ class StateModel:
     def replace(self, **changes) -> "StateModel":
         """A copy with some parameters changed."""
         return dataclasses.replace(self, **changes)
+
+    @property
+    def untuned(self) -> bool:
+        """Whether every ``TUNED_FIELDS`` parameter keeps its default: conservative starting values
+        for a car with accelerometers, not an identification; its σ say nothing of the paper's."""
+        default = StateModel()
+        return all(getattr(self, name) == getattr(default, name) for name in TUNED_FIELDS)
 
     @property
     def standstill_alpha_m2ps5(self) -> tuple[float, float, float]:

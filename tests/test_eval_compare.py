@@ -16,6 +16,7 @@ import tomli_w
 from matplotlib import image
 
 from phasefusion.eval.metrics import STANDING_SPEED_KMH
+from phasefusion.eval.report import UNITS
 from phasefusion import cli
 
 if sys.version_info >= (3, 11):
@@ -157,12 +158,14 @@ def test_report_has_the_coverage_table_and_every_figure_embedded_as_png(compared
     assert east == ["east"] + [f"{100 * f['coverage_k2']:.1f} % [{100 * f['coverage_k2_band'][0]:.0f}–"
                                f"{100 * f['coverage_k2_band'][1]:.0f}]" for f in figures]
     assert {"rms", "nees", "u95", "differences"} <= set(page.tables)
-    # standing and moving: the drive starts from rest, so both hold samples; each cell is metrics.json's
+    # per regime: the drive starts from rest, so standing and moving hold samples; each cell is metrics.json's
     header, *rows = page.tables["coverage-regimes"]
-    assert header == ["quantity"] + [f"{n} {regime}" for n in ESTIMATORS for regime in ("standing", "moving")]
-    vu = rows[COLUMNS.index("vu_mps")]
-    assert vu == ["v up"] + [f"{100 * metrics['estimators'][n]['regimes'][regime]['columns']['vu_mps']['coverage_k2']:.1f} %"
-                             for n in ESTIMATORS for regime in ("standing", "moving")]
+    assert header == ["estimator", "regime", "samples"] + [UNITS[c][0] for c in COLUMNS]
+    expected = [[n, regime, str(figures["samples"])]
+                + [f"{100 * figures['columns'][c]['coverage_k2']:.1f} %" for c in COLUMNS]
+                for n in ESTIMATORS for regime, figures in metrics["estimators"][n]["regimes"].items()
+                if figures["samples"]]
+    assert rows == expected and {r[1] for r in rows} >= {"standing", "moving"}
     assert len(page.images) == len(FIGURES)
     prefix = "data:image/png;base64,"
     for src, name in zip(page.images, FIGURES):

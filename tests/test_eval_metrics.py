@@ -5,6 +5,7 @@ import pandas as pd
 import pytest
 from scipy import signal
 
+from phasefusion.rules import MANOEUVRE_ACCELERATION_MPS2
 from phasefusion.eval.metrics import (BAND_PROBABILITY, REGIMES, STANDING_SPEED_KMH, against_truth,
                                       integrated_autocorrelation_time, nees_band, summarise, truth_at, without_truth)
 from phasefusion.errors import PhasefusionError
@@ -242,3 +243,26 @@ def test_coverage_standing_and_moving_is_split_by_the_true_speed():
     never_standing = truth.assign(speed_kmh=36.0)
     regimes = against_truth(_solution(never_standing, error, sd), never_standing)["regimes"]
     assert regimes["standing"] == {"samples": 0, "columns": {}} and regimes["moving"]["samples"] == N_SAMPLES
+
+
+def test_moving_samples_split_into_cruising_braking_and_turning_by_the_true_acceleration():
+    # east at 10 m/s; four quarters: cruise (a = 0.2 along), brake (a = −0.8 along), turn (0.6 across
+    # with 0.8 along: turning wins), and a standstill; z = 0.5, 3, 1, 0.5 so each share is exact
+    truth = _truth()
+    quarter = np.arange(N_SAMPLES) * 4 // N_SAMPLES
+    truth["ve_mps"], truth["vn_mps"] = np.where(quarter == 3, 0.0, 10.0), 0.0
+    truth["speed_kmh"] = np.hypot(truth.ve_mps, truth.vn_mps) * 3.6
+    truth["ae_mps2"] = np.choose(quarter, [0.2, -0.8, 0.8, 0.0])
+    truth["an_mps2"] = np.choose(quarter, [0.0, 0.0, 0.6, 0.0])
+    boundary = N_SAMPLES // 4 - 1  # just below the threshold along: cruising
+    truth.loc[boundary, "ae_mps2"] = MANOEUVRE_ACCELERATION_MPS2 * (1 - 1e-9)
+    sd = np.full(len(QUANTITY_COLUMNS), 0.01)
+    z = np.choose(quarter, [0.5, 3.0, 1.0, 0.5])
+    regimes = against_truth(_solution(truth, z[:, None] * sd, sd), truth)["regimes"]
+    q = N_SAMPLES // 4
+    assert {r: regimes[r]["samples"] for r in REGIMES} == {
+        "standing": q, "moving": 3 * q, "cruising": q, "braking-accelerating": q, "turning": q}
+    for column in QUANTITY_COLUMNS:
+        assert [regimes[r]["columns"][column]["coverage_k2"] for r in ("cruising", "braking-accelerating", "turning")] \
+            == [1.0, 0.0, 1.0]
+        assert regimes["braking-accelerating"]["columns"][column]["rms"] == pytest.approx(0.03, abs=ATOL_EXACT)

@@ -12,11 +12,11 @@ from phasefusion.kalman_baseline.fast import forward_filter_fast
 from phasefusion.kalman_baseline.filter import forward_filter
 from phasefusion.problem import EstimationProblem, course_theta_rad, estimation_problem
 from phasefusion.kalman_baseline.rts import rts_smooth
-from phasefusion.kalman_baseline.solve import filter_run, nis_summary
+from phasefusion.kalman_baseline.solve import filter_run, nis_summary, u95_context
 from phasefusion import cli
 from phasefusion.gnss.preprocess import preprocess
 from phasefusion.model import N_STATES
-from phasefusion.run import load_run
+from phasefusion.run import load_run, write_model_file
 
 from .simruns import simulated
 
@@ -226,6 +226,12 @@ def test_filter_command_writes_a_solution(short_drive, tmp_path, capsys):
     assert cli.main(["filter", str(run.path), "--out", str(out)]) == 0
     text = capsys.readouterr().out
     assert "expanded uncertainty (k=2)" in text and "wrote" in text
+    # the run's own model is the untuned defaults: said so, not set beside the paper's ±0.2 km/h
+    assert run.model.untuned and u95_context(True) in text and "the paper" not in text
+    model_file = write_model_file(run.model.replace(accel_rw_psd_m2ps5=(1.0, 1.0, 0.1)), tmp_path / "model.toml")
+    assert cli.main(["filter", str(run.path), "--model", str(model_file), "--out", str(tmp_path / "tuned.parquet")]) == 0
+    text = capsys.readouterr().out
+    assert u95_context(False) in text and "untuned" not in text
     table = pd.read_parquet(out)
     assert len(table) == len(inputs.accel_t_rel_s)
     assert set(table.status) <= {"fixed", "coast", "init"}
