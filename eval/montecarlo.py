@@ -58,14 +58,41 @@ def result_path(out_dir: str | os.PathLike, seed: int) -> Path:
     return Path(out_dir) / "runs" / f"seed-{seed}.json"
 
 
-def _identity(scenario: str, duration_s: float, estimators, model: dict | None = None, tune: bool = False) -> dict:
+def _identity(scenario: str, duration_s: float, estimators, model: dict | None = None, tune: bool = False,
+              simulation: dict | None = None) -> dict:
     """What makes two results members of the same Monte Carlo (the number of runs does not)."""
     identity = {"scenario": scenario, "duration_s": float(duration_s), "estimators": list(estimators)}
     if model is not None:
         identity["model"] = model
     if tune:
         identity["tune"] = True
+    if simulation:
+        identity["simulation"] = simulation
     return identity
+
+
+def simulation_changes(without=(), accelerometer: str = "restore") -> dict:
+    """The ``SimulationOptions`` a Monte Carlo changes from the scenario's own, JSON-able: physics
+    switched off (``phasefusion.sim.simulate.PHYSICS``) and the accelerometer mode; {} for none.
+
+    Raises:
+        PhasefusionError: an unknown effect or mode, by name.
+    """
+    changes = {}
+    if without:
+        changes["without"] = sorted(dict.fromkeys(without))
+    if accelerometer != "restore":
+        changes["accelerometer"] = accelerometer
+    try:
+        _options(None, changes)
+    except ValueError as exc:
+        raise PhasefusionError(None, str(exc)) from None
+    return changes
+
+
+def _options(duration_s, simulation: dict) -> SimulationOptions:
+    return SimulationOptions(duration_s=duration_s, without=tuple(simulation.get("without", ())),
+                             accelerometer=simulation.get("accelerometer", "restore"))
 
 
 def model_table(path, accelerometer: str | None = None) -> dict:
@@ -88,7 +115,7 @@ def scenario_accelerometer_mode(scenario: str) -> str | None:
 
 
 def read_result(path: str | os.PathLike, scenario: str, seed: int, duration_s: float, estimators,
-                tune: bool = False) -> dict | None:
+                tune: bool = False, simulation: dict | None = None) -> dict | None:
     """The result of a finished seed, or None when the file is missing, partial, corrupt or of another run."""
     try:
         result = json.loads(Path(path).read_text(encoding="utf-8"))
@@ -98,7 +125,7 @@ def read_result(path: str | os.PathLike, scenario: str, seed: int, duration_s: f
         return None
     if {k: result.get(k) for k in ("scenario", "duration_s")} != {"scenario": scenario, "duration_s": duration_s}:
         return None
-    if ("tuned" in result) != tune:
+    if ("tuned" in result) != tune or result.get("simulation", {}) != (simulation or {}):
         return None
     metrics = result.get("estimators")
     if not isinstance(metrics, dict) or sorted(metrics) != sorted(estimators):
@@ -128,7 +155,7 @@ def _facts(meta: dict, pre, samples: int, options) -> dict:
 
 def run_seed(scenario: str, seed: int, duration_s: float | None, out_dir: str | os.PathLike,
              estimators=DEFAULT_ESTIMATORS, overwrite: bool = True, model: dict | None = None,
-             tune: bool = False) -> Path:
+             tune: bool = False, simulation: dict | None = None) -> Path:
     """Simulate one seed, preprocess once, run the estimators, score them against the truth.
 
     Args:
@@ -143,6 +170,7 @@ def run_seed(scenario: str, seed: int, duration_s: float | None, out_dir: str | 
             every seed; None: the simulated run's own.
         tune: each seed's noise parameters identified on itself (``phasefusion.tuning.identify_run``,
             what ``phasefusion tune`` writes) before the estimators run; they are kept in the result.
+        simulation: ``simulation_changes`` to the scenario's options (kept in the result); None: none.
 
     Returns:
         The path of the result file: {"format", "scenario", "seed", "duration_s", "estimators":
@@ -152,7 +180,8 @@ def run_seed(scenario: str, seed: int, duration_s: float | None, out_dir: str | 
     duration_s = float(SCENARIOS[scenario][1] if duration_s is None else duration_s)
     estimators = list(estimators)
     target = result_path(out_dir, seed)
-    if not overwrite and read_result(target, scenario, seed, duration_s, estimators, tune) is not None:
+    simulation = simulation or {}
+    if not overwrite and read_result(target, scenario, seed, duration_s, estimators, tune, simulation) is not None:
         return target
     timings, metrics = {}, {}
     start = clock = time.perf_counter()
@@ -164,7 +193,7 @@ def run_seed(scenario: str, seed: int, duration_s: float | None, out_dir: str | 
 
     with tempfile.TemporaryDirectory(prefix=f"montecarlo-seed-{seed}-", dir=_scratch_root()) as scratch:
         folder = Path(scratch) / "run"
-        simulated = simulate(scenario, seed, folder, SimulationOptions(duration_s=duration_s), progress=False)
+        simulated = simulate(scenario, seed, folder, _options(duration_s, simulation), progress=False)
         meta = json.loads((folder / "meta.json").read_text(encoding="utf-8"))
         lap("simulate")
         run = load_run(simulated.run_toml)
@@ -192,6 +221,8 @@ def run_seed(scenario: str, seed: int, duration_s: float | None, out_dir: str | 
               "worker": {"host": platform.node(), "pid": os.getpid()}}
     if tuned is not None:
         result["tuned"] = tuned
+    if simulation:
+        result["simulation"] = simulation
     target.parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(target) as tmp:
         tmp.write_text(json.dumps(result, indent=1) + "\n", encoding="utf-8")
@@ -294,14 +325,15 @@ def _start_folder(out: Path, identity: dict, resume: bool) -> None:
         tmp.write_text(json.dumps({"format": CONFIG_FORMAT, **identity}, indent=1) + "\n", encoding="utf-8")
 
 
-def _run_all(client, todo, scenario, duration, out, estimators, progress, runs, done, model, tune) -> dict:
+def _run_all(client, todo, scenario, duration, out, estimators, progress, runs, done, model, tune, simulation) -> dict:
     """Submit one task per seed and read each result as it lands; returns {seed: error} of the failed."""
     from distributed import as_completed
     from tqdm.auto import tqdm
 
     token = os.urandom(4).hex()  # two Monte Carlos on one scheduler must not share task keys
     futures = [client.submit(run_seed, scenario, seed, duration, str(out), estimators, overwrite=False,
-                             model=model, tune=tune, pure=False, key=f"seed-{seed}-{scenario}-{token}")
+                             model=model, tune=tune, simulation=simulation, pure=False,
+                             key=f"seed-{seed}-{scenario}-{token}")
                for seed in todo]
     seed_of = {future.key: seed for future, seed in zip(futures, todo)}
     pending = as_completed(futures)
@@ -312,7 +344,7 @@ def _run_all(client, todo, scenario, duration, out, estimators, progress, runs, 
             seed = seed_of[future.key]
             try:
                 future.result()
-                result = read_result(result_path(out, seed), scenario, seed, duration, estimators, tune)
+                result = read_result(result_path(out, seed), scenario, seed, duration, estimators, tune, simulation)
                 if result is None:
                     raise PhasefusionError(result_path(out, seed), "missing after its run finished: the workers "
                                                                    "must see the output folder under the same path")
@@ -331,7 +363,8 @@ def _run_all(client, todo, scenario, duration, out, estimators, progress, runs, 
 def montecarlo(scenario: str, runs: int, out_dir: str | os.PathLike, duration_s: float | None = None,
                scheduler: str | None = None, workers: int | None = None, resume: bool = False,
                estimators=DEFAULT_ESTIMATORS, progress: bool = True,
-               connect_timeout_s: float = CONNECT_TIMEOUT_S, model_file=None, tune: bool = False) -> dict:
+               connect_timeout_s: float = CONNECT_TIMEOUT_S, model_file=None, tune: bool = False,
+               without=(), accelerometer: str = "restore") -> dict:
     """Monte Carlo of seeds 0 … runs−1 of a scenario, as Dask tasks; the summary dict (also summary.json).
 
     Args:
@@ -347,6 +380,10 @@ def montecarlo(scenario: str, runs: int, out_dir: str | os.PathLike, duration_s:
         connect_timeout_s: how long to try reaching ``scheduler``.
         model_file: a model file for every seed (as ``tune`` writes it); None: each run's own model.
         tune: each seed tuned on itself (``run_seed``); not with ``model_file``.
+        without: effects switched off in every seed (``phasefusion.sim.simulate.PHYSICS``), its
+            other draws kept: the one-at-a-time comparison of what each effect costs.
+        accelerometer: "restore" or "as-recorded", how every seed's run file asks for its
+            AC-coupled sensor to be taken.
 
     Raises:
         PhasefusionError: bad arguments, an unreachable scheduler, or a folder of another Monte Carlo.
@@ -355,14 +392,17 @@ def montecarlo(scenario: str, runs: int, out_dir: str | os.PathLike, duration_s:
     if tune and model_file is not None:
         raise PhasefusionError(model_file, "a model file for every seed and each seed tuned on itself exclude "
                                            "each other: give --model or --tune")
+    simulation = simulation_changes(without, accelerometer)
     out = Path(out_dir).resolve()
-    model = None if model_file is None else model_table(model_file, scenario_accelerometer_mode(scenario))
-    identity = _identity(scenario, duration, estimators, model, tune)
+    mode = scenario_accelerometer_mode(scenario)
+    mode = accelerometer if mode == "restore" else mode
+    model = None if model_file is None else model_table(model_file, mode)
+    identity = _identity(scenario, duration, estimators, model, tune, simulation)
     _check_folder(out, identity, resume)
     done = {}
     if resume:
         for seed in range(runs):
-            result = read_result(result_path(out, seed), scenario, seed, duration, estimators, tune)
+            result = read_result(result_path(out, seed), scenario, seed, duration, estimators, tune, simulation)
             if result is not None:
                 done[seed] = result
     todo = [seed for seed in range(runs) if seed not in done]
@@ -372,7 +412,8 @@ def montecarlo(scenario: str, runs: int, out_dir: str | os.PathLike, duration_s:
     if todo:  # nothing to run: no cluster started, no scheduler contacted
         with _client(scheduler, workers, connect_timeout_s) as (client, where):
             _start_folder(out, identity, resume)
-            failed = _run_all(client, todo, scenario, duration, out, estimators, progress, runs, done, model, tune)
+            failed = _run_all(client, todo, scenario, duration, out, estimators, progress, runs, done, model, tune,
+                              simulation)
     else:
         _start_folder(out, identity, resume)
     execution = dict(where, wall_s=time.perf_counter() - start, submitted=len(todo), skipped=skipped)
@@ -394,6 +435,11 @@ def add_montecarlo_parser(subparsers):
     parser.add_argument("--model", metavar="FILE", help="model parameters for every seed (as `tune` writes them)")
     parser.add_argument("--tune", action="store_true",
                         help="each seed's noise parameters identified on itself first, as `phasefusion tune` would")
+    parser.add_argument("--without", metavar="LIST",
+                        help="comma-separated effects switched off in every seed, its other draws kept: "
+                             "multipath, atmosphere, tilt, lever-arm, sensor-errors")
+    parser.add_argument("--accelerometer", choices=("restore", "as-recorded"), default="restore",
+                        help="how every seed's AC-coupled accelerometer is taken [restore]")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.set_defaults(handler=cmd_montecarlo)
     return parser
@@ -404,7 +450,8 @@ def cmd_montecarlo(args) -> int:
     estimators = [name.strip() for name in args.estimators.split(",") if name.strip()]
     summary = montecarlo(args.scenario, args.runs, args.out, duration_s=args.duration, scheduler=args.scheduler,
                          workers=args.workers, resume=args.resume, estimators=estimators, progress=not args.quiet,
-                         model_file=args.model, tune=args.tune)
+                         model_file=args.model, tune=args.tune, accelerometer=args.accelerometer,
+                         without=tuple(e.strip() for e in (args.without or "").split(",") if e.strip()))
     execution = summary["execution"]
     print(f"runs      {summary['completed']} of {summary['runs']} complete ({execution['skipped']} resumed, "
           f"{execution['submitted']} run on {execution['scheduler'] or 'no cluster'} in {execution['wall_s']:.1f} s)")

@@ -80,12 +80,24 @@ def _cmd_check(args) -> int:
     return EXIT_OK
 
 
+def _effects(text: str | None) -> tuple:
+    """``--without`` as a tuple of ``sim.simulate.PHYSICS`` names; an unknown one is refused by name."""
+    from .sim.simulate import PHYSICS
+
+    effects = tuple(e.strip() for e in (text or "").split(",") if e.strip())
+    unknown = [e for e in effects if e not in PHYSICS]
+    if unknown:
+        raise PhasefusionError(None, f"--without {', '.join(unknown)}: choose from {', '.join(PHYSICS)}")
+    return effects
+
+
 def _cmd_simulate(args) -> int:
     """Simulate a run of a scenario into a folder."""
     from .sim.simulate import SimulationOptions, simulate
 
     options = SimulationOptions(duration_s=args.duration, gnss_rate_hz=args.rate, base_rate_hz=args.base_rate,
-                                atmosphere=not args.no_atmosphere)
+                                atmosphere=not args.no_atmosphere, without=_effects(args.without),
+                                accelerometer=args.accelerometer)
     result = simulate(args.scenario, args.seed, args.out, options, progress=not args.quiet)
     print(f"wrote {result.run_toml}")
     return EXIT_OK
@@ -352,6 +364,10 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--rate", type=float, default=20.0, metavar="HZ", help="rover GNSS rate [20]")
     sim.add_argument("--base-rate", type=float, metavar="HZ", help="reference GNSS rate [the rover's]")
     sim.add_argument("--no-atmosphere", action="store_true", help="no troposphere or ionosphere")
+    sim.add_argument("--without", metavar="LIST", help="comma-separated effects switched off, the seed's draws kept: "
+                                                       "multipath, atmosphere, tilt, lever-arm, sensor-errors")
+    sim.add_argument("--accelerometer", choices=("restore", "as-recorded"), default="restore",
+                     help="how the run file asks for an AC-coupled sensor to be taken [restore]")
     sim.add_argument("--quiet", action="store_true", help="no progress bar")
     sim.set_defaults(handler=_cmd_simulate)
 

@@ -39,7 +39,7 @@ from .multipath import Multipath
 from .observables import Clock, ReceiverSetup, simulate_receiver
 from .rinex_write import ObsRecords, navigation_text, observation_text, quantize_ephemeris
 from .scenarios import SCENARIOS, Plan
-from .vehicle import body_motion, gauss_markov_drift, sensed_force
+from .vehicle import SensorErrors, body_motion, gauss_markov_drift, sensed_force
 
 # The paper's test site and day: SP, Borås, Sweden, 17 November 2008, 13:00 (GPS time)
 REFERENCE_LAT_DEG, REFERENCE_LON_DEG, REFERENCE_H_M = 57.7210, 12.9401, 190.0
@@ -76,6 +76,12 @@ class SimulationOptions:
         atmosphere: False switches the troposphere and ionosphere off (clean geometry tests).
         multipath: the receivers' multipath environments, replacing the scenario's
             (``plan.noise.multipath``); None keeps the scenario's.
+        without: effects of ``PHYSICS`` switched off after the plan is drawn, so the drive, the
+            sky and every other effect stay those of the same seed (``without_physics``): what one
+            effect costs is the difference of two runs.
+        accelerometer: how the run file asks the estimators to take an AC-coupled sensor,
+            "restore" (the default: the file says nothing) or "as-recorded" (the paper's input,
+            ``[preprocessing] accelerometer``).
     """
 
     duration_s: float | None = None
@@ -83,6 +89,42 @@ class SimulationOptions:
     base_rate_hz: float | None = None
     atmosphere: bool = True
     multipath: Multipath | None = None
+    without: tuple = ()
+    accelerometer: str = "restore"
+
+    def __post_init__(self):
+        unknown = [name for name in self.without if name not in PHYSICS]
+        if unknown:
+            raise ValueError(f"unknown effect {', '.join(map(repr, unknown))}: choose from {', '.join(PHYSICS)}")
+        if self.accelerometer not in ("restore", "as-recorded"):
+            raise ValueError(f"accelerometer must be 'restore' or 'as-recorded', not {self.accelerometer!r}")
+
+
+# Effects a realistic plan carries that ``SimulationOptions.without`` can switch off one at a time:
+# tilt is the body's pitch and roll on its suspension (and so the gravity they tilt in), lever-arm
+# puts the antenna at the sensor, sensor-errors zeroes scale factor, misalignment and bias drift.
+PHYSICS = ("multipath", "atmosphere", "tilt", "lever-arm", "sensor-errors")
+
+
+def without_physics(plan, effects) -> None:
+    """Switch the named ``PHYSICS`` off in a drawn plan, in place; a plan without vehicle physics
+    has no tilt, lever arm or sensor errors to switch off."""
+    effects = set(effects)
+    if "multipath" in effects:
+        plan.noise = dataclasses.replace(plan.noise, multipath=None)
+    if "atmosphere" in effects:
+        plan.atmosphere = dataclasses.replace(plan.atmosphere, enabled=False)
+    vehicle = plan.vehicle
+    if vehicle is None:
+        return
+    if "tilt" in effects:
+        vehicle = dataclasses.replace(vehicle, pitch=dataclasses.replace(vehicle.pitch, gain_rad_per_mps2=0.0),
+                                      roll=dataclasses.replace(vehicle.roll, gain_rad_per_mps2=0.0))
+    if "lever-arm" in effects:
+        vehicle = dataclasses.replace(vehicle, lever_arm_m=(0.0, 0.0, 0.0))
+    if "sensor-errors" in effects:
+        vehicle = dataclasses.replace(vehicle, sensor=SensorErrors())
+    plan.vehicle = vehicle
 
 
 def reference_position_ecef_m() -> np.ndarray:
@@ -188,6 +230,7 @@ def simulate(scenario: str, seed: int, out_dir: str | os.PathLike, options: Simu
         plan.atmosphere = dataclasses.replace(plan.atmosphere, enabled=False)
     if options.multipath is not None:
         plan.noise = dataclasses.replace(plan.noise, multipath=options.multipath)
+    without_physics(plan, options.without)
     bar.update()
 
     toe = round((t0_s + duration / 2) / 7200.0) * 7200.0  # even hours, as the control segment uploads
@@ -294,6 +337,8 @@ def _write_files(folder, plan, eph, sims, setups, accel, frame, t0_s, options, b
         run["model"] = plan.model_overrides
     if not plan.atmosphere.enabled:  # nothing to correct: a correction would only add its own error
         run["preprocessing"] = {"troposphere": "none", "ionosphere": "none"}
+    if options.accelerometer != "restore" and accel is not None:
+        run.setdefault("preprocessing", {})["accelerometer"] = options.accelerometer
     header = (f"# Simulated run: scenario {scenario}, seed {seed}, {duration:g} s (phasefusion {__version__}).\n"
               "# Truth in truth.parquet; injected slips, outages and true parameters in meta.json.\n")
     (folder / "run.toml").write_text(header + tomli_w.dumps(run))
@@ -307,6 +352,7 @@ def _write_files(folder, plan, eph, sims, setups, accel, frame, t0_s, options, b
     meta = {
         "phasefusion_version": __version__, "scenario": scenario, "seed": seed, "duration_s": duration,
         "t0_gps_s": t0_s, "accel_rate_hz": ACCEL_RATE_HZ, "gnss_rate_hz": options.gnss_rate_hz,
+        "without": list(options.without),
         "base_rate_hz": base_rate, "tracking_mask_deg": TRACKING_MASK_DEG,
         "reference_ecef_m": frame.origin_ecef_m, "slips": slips,
         "rover_blocked": [{"start_rel_s": a, "end_rel_s": b, "sats": None if w is None else [f"G{p:02d}" for p in w]}
