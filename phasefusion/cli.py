@@ -214,7 +214,9 @@ def _cmd_tune(args) -> int:
               "the longest lag, sigma_lf by the filter's likelihood")
     if tuning.standstill_likelihood is not None:
         lf_how += (",\nthe filter's likelihood for standstill_rw_ratio and standstill_lf_ratio, then for the driving's "
-                   "sigma_lf")
+                   "sigma_lf;\nstandstill_rw_ratio then checked against the smoothed velocity at the standstills")
+    if tuning.turning_lf_likelihood is not None:
+        lf_how += ",\nthe filter's likelihood for turning_lf_ratio, then the rest's sigma_lf"
     comment = (f"identified by phasefusion tune from {run.path.name}: structure function (eq. 14) of the "
                f"GNSS-only acceleration while driving for alpha\n(the vertical's then by the filter's likelihood), "
                f"{lf_how}, "
@@ -236,6 +238,17 @@ def _cmd_tune(args) -> int:
               + ("; U at the floor of its search: still, as far as the run can tell" if up_still.at_bound else "") + ")")
         print(f"           sigma_lf there × {tuning.standstill_lf_ratio:.3g}, driving's {tuning.lf_sigma_mps2:.4g} m/s² "
               f"(by likelihood{_unresolved(tuning.standstill_lf_likelihood)})")
+        for check in tuning.standstill_checks:
+            axes = "E, N" if check.axes == (0, 1) else "U"
+            verdict = (f"alpha ratio raised {check.start_ratio:.3g} → {check.ratio:.3g} (q {check.q:.2f})" if check.raised
+                       else f"kept (q at most {check.limit:.2f} with {check.n_eff:.0f} independent samples)")
+            print(f"           smoothed velocity {axes} at the standstills: mean v² / mean σ² = {check.start_q:.2f}; "
+                  + verdict)
+    if tuning.turning_lf_likelihood is None:
+        print("turning    none found: one sigma_lf while driving")
+    else:
+        print(f"turning    sigma_lf there × {tuning.turning_lf_ratio:.3g} (by likelihood"
+              f"{_unresolved(tuning.turning_lf_likelihood)}), the rest's then by likelihood")
     lf = tuning.lf_likelihood
     print(f"B          {tuning.lf_rate_per_s:.4g} 1/s (time constant {1 / tuning.lf_rate_per_s:.3g} s), "
           f"sigma_lf {tuning.lf_sigma_mps2:.4g} m/s² (eq. 16"

@@ -10,7 +10,9 @@ decomposition). ``tune`` maximises it over one parameter at a time, in its logar
   accelerometer, and the structure function misreads a smooth road;
 - the standstill's α over the driving's (``standstill_ratio_by_likelihood``) where the run stands:
   its structure function is the GNSS noise's, flat; and a_lf's σ there over the driving's
-  (``standstill_lf_ratio_by_likelihood``), then the driving's σ_lf anew (``driving_lf_sigma_by_likelihood``).
+  (``standstill_lf_ratio_by_likelihood``), then the driving's σ_lf anew (``driving_lf_sigma_by_likelihood``);
+- a_lf's σ while turning over the rest of the driving's (``turning_lf_ratio_by_likelihood``) where
+  the run turns, then the rest's σ_lf anew (``cruising_lf_sigma_by_likelihood``).
 Each search is a bounded Brent search of ``LIKELIHOOD_XATOL``; its evaluations are kept
 (``Profile``) for the plot beside the paper's Fig. 1 analogue.
 """
@@ -164,6 +166,34 @@ def driving_lf_sigma_by_likelihood(model: StateModel, inputs) -> Profile:
     standstill's σ_lf (σ_lf · ``standstill_lf_ratio``) and B held."""
     return likelihood_search(model, inputs, lambda m, v: with_driving_lf_sigma(model, v), model.lf_sigma_mps2,
                              LF_REGIME_SPAN, LF_REGIME_SPAN)
+
+
+def turning_lf_ratio_by_likelihood(model: StateModel, inputs) -> Profile:
+    """σ_lf while turning over σ_lf while driving otherwise (``StateModel.turning_lf_ratio``) by the
+    likelihood, from the model's ratio a ``LF_REGIME_SPAN`` either way, the rest held.
+
+    In a turn the body rolls on its suspension and tilts gravity into the lateral axis, the lever
+    arm's ω×(ω×l) acts and the course lags the heading: what a calibration leaves of these is
+    a_lf's, so one σ_lf fitted to a whole drive is too small in the turns and too large on the
+    straights. Only the intervals a turn reaches take the ratio (``EstimationProblem.turning``).
+    """
+    return likelihood_search(model, inputs, lambda m, v: m.replace(turning_lf_ratio=v),
+                             model.turning_lf_ratio, LF_REGIME_SPAN, LF_REGIME_SPAN)
+
+
+def cruising_lf_sigma_by_likelihood(model: StateModel, inputs) -> Profile:
+    """σ_lf while driving outside turns by the likelihood, from the model's a ``LF_REGIME_SPAN`` either
+    way, the standstill's and the turns' σ_lf held (their ratios renewed)."""
+    return likelihood_search(model, inputs, lambda m, v: with_cruising_lf_sigma(model, inputs, v),
+                             model.lf_sigma_mps2, LF_REGIME_SPAN, LF_REGIME_SPAN)
+
+
+def with_cruising_lf_sigma(model: StateModel, inputs, value: float) -> StateModel:
+    """The model with σ_lf = value outside standstills and turns, theirs as they were (their ratios
+    renewed); a run that never stands keeps its standstill ratio."""
+    standing, turning = (model.lf_sigma_mps2 * r for r in (model.standstill_lf_ratio, model.turning_lf_ratio))
+    standstill_ratio = standing / value if inputs.standstill.any() else model.standstill_lf_ratio
+    return model.replace(lf_sigma_mps2=value, standstill_lf_ratio=standstill_ratio, turning_lf_ratio=turning / value)
 
 
 def with_driving_lf_sigma(model: StateModel, value: float) -> StateModel:

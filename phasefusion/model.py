@@ -32,7 +32,8 @@ CLOCK = 11
 AXIS_FIELDS = ("accel_rw_psd_m2ps5", "standstill_rw_ratio")  # parameters given per axis E, N, U
 # the noise parameters ``phasefusion tune`` identifies (``Tuning.apply``): a model with all of them
 # at their defaults has not been identified on any run (``StateModel.untuned``)
-TUNED_FIELDS = ("accel_rw_psd_m2ps5", "standstill_rw_ratio", "standstill_lf_ratio", "lf_rate_per_s", "lf_sigma_mps2",
+TUNED_FIELDS = ("accel_rw_psd_m2ps5", "standstill_rw_ratio", "standstill_lf_ratio", "turning_lf_ratio",
+                "lf_rate_per_s", "lf_sigma_mps2",
                 "accel_sigma_mps2", "phase_sigma_m", "phase_sigma_elev_m", "phase_sigma_l2_ratio")
 
 STATE_NAMES = (
@@ -61,6 +62,10 @@ class StateModel:
             takes α·ratio. 1 (the default) is one α throughout, the paper's model.
         standstill_lf_ratio: σ_lf while the vehicle stands over σ_lf while it drives, over the same
             intervals (``phasefusion.schedule.process_schedule``); 1: one σ_lf throughout.
+        turning_lf_ratio: σ_lf while the vehicle turns over σ_lf while it drives otherwise, over
+            the intervals of epochs a turn reaches (``EstimationProblem.turning``): the body's roll,
+            the lever arm and the course's lag act there, so a restored accelerometer errs more at
+            low frequencies in a turn than on the straight; 1: one σ_lf throughout.
         lf_rate_per_s: B, the Gauss-Markov rate; Φ_lf = exp(-BΔt) (eq. 16); 1/B is the time constant.
         lf_sigma_mps2: stationary standard deviation of each low-frequency acceleration.
         clock_rw_psd_m2ps: q_τ, random-walk density of the receiver clock difference.
@@ -80,6 +85,7 @@ class StateModel:
     accel_rw_psd_m2ps5: tuple[float, float, float] = (4.0, 4.0, 0.1)
     standstill_rw_ratio: tuple[float, float, float] = (1.0, 1.0, 1.0)
     standstill_lf_ratio: float = 1.0
+    turning_lf_ratio: float = 1.0
     lf_rate_per_s: float = 0.2
     lf_sigma_mps2: float = 0.5
     clock_rw_psd_m2ps: float = 1.0e4
@@ -111,6 +117,8 @@ class StateModel:
                              "zero density would make Q singular)")
         if self.standstill_lf_ratio <= 0:
             raise ValueError("model parameter standstill_lf_ratio must be positive")
+        if self.turning_lf_ratio <= 0:
+            raise ValueError("model parameter turning_lf_ratio must be positive")
         if self.phase_sigma_l2_ratio <= 0:
             raise ValueError("model parameter phase_sigma_l2_ratio must be positive")
         if not 0.0 <= self.elevation_mask_deg < 90.0:

@@ -29,7 +29,7 @@ from .lever_arm import first_order_highpass, lever_arm_force_mps2, yaw_motion
 from .measurements import Linearization, accelerometer, rotate_accelerometer
 from .model import N_STATES, POS, VEL, StateModel
 from .run import Run
-from .standstill import standstill_epochs
+from .standstill import standstill_epochs, turning_epochs
 
 MIN_SPEED_MPS = 1.0  # below it the course is undefined: at 2 cm/s of velocity noise it is good to 1° above
 MAX_SPEED_MPS = 70.0  # bound of the vehicle's speed, for the prior before the first GNSS epoch
@@ -131,6 +131,17 @@ class EstimationProblem:
         still[1:-1] = epochs[:-1] & epochs[1:]
         still.setflags(write=False)
         return still
+
+    @functools.cached_property
+    def turning(self) -> np.ndarray:
+        """(g + 1,) per interval of the GNSS epochs: the vehicle turns at either of its epochs
+        (``turning_epochs``) and does not stand throughout; the open ends count as not turning.
+        Read-only."""
+        epochs = turning_epochs(self.gnss_t_rel_s, np.array([g.fixed_baseline_enu_m for g in self.gnss]))
+        turning = np.zeros(len(self.gnss) + 1, bool)
+        turning[1:-1] = (epochs[:-1] | epochs[1:]) & ~self.standstill[1:-1]
+        turning.setflags(write=False)
+        return turning
 
     def interval_of(self, t_rel_s) -> np.ndarray:
         """The interval of the GNSS epochs a propagation ending at t_rel_s crosses: j for t in

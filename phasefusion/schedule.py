@@ -2,9 +2,9 @@
 
 Within an interval (t_{j-1}, t_j] of the GNSS epochs Φ(Δt) and Q(Δt) (eq. 9-16, 18) take one set of
 parameters: the acceleration random walk's α per axis (eq. 13), a_lf's rate B and σ_lf (eq. 16).
-They change between intervals for two reasons: the vehicle stands throughout (the standstill's α
-and σ_lf, ``StateModel.standstill_rw_ratio`` and ``standstill_lf_ratio``), or the road's grade is
-bridged across an outage (a_lf takes the bridge's B_b and σ² = σ_lf² + σ_b², ``accel_restore.Bridge``).
+They change between intervals for three reasons: the vehicle stands throughout (the standstill's α
+and σ_lf, ``StateModel.standstill_rw_ratio`` and ``standstill_lf_ratio``), it turns (the turn's
+σ_lf, ``StateModel.turning_lf_ratio``), or the road's grade is bridged across an outage (a_lf takes the bridge's B_b and σ² = σ_lf² + σ_b², ``accel_restore.Bridge``).
 The compiled kernels and the plain estimators all take these numbers from one ``ProcessSchedule``.
 """
 
@@ -25,6 +25,7 @@ class Regime(enum.IntFlag):
     DRIVING = 0
     STANDSTILL = 1
     BRIDGE = 2
+    TURNING = 4
 
 
 @dataclass(frozen=True)
@@ -70,7 +71,8 @@ def standstill_model(model: StateModel) -> StateModel:
 
 def process_schedule(model: StateModel, problem: EstimationProblem) -> ProcessSchedule:
     """The schedule of one (model, problem): the model's parameters while driving, the standstill's
-    where the vehicle stands throughout an interval (``EstimationProblem.standstill``), and over a
+    where the vehicle stands throughout an interval (``EstimationProblem.standstill``), σ_lf ·
+    ``turning_lf_ratio`` where it turns (``EstimationProblem.turning``), and over a
     bridged interval a_lf's B = B_b and σ = hypot(σ_lf, σ_b) (eq. 16: the bridge's error is a
     Gauss-Markov process of its own, added to the one a_lf models).
     """
@@ -80,6 +82,10 @@ def process_schedule(model: StateModel, problem: EstimationProblem) -> ProcessSc
     regime = np.where(problem.standstill, Regime.STANDSTILL, Regime.DRIVING).astype(np.int8)
     alpha = np.where(standing[:, None], still_model.accel_rw_psd_m2ps5, model.accel_rw_psd_m2ps5).astype(float)
     sigma = np.where(standing, still_model.lf_sigma_mps2, model.lf_sigma_mps2).astype(float)
+    if model.turning_lf_ratio != 1.0:
+        turning = problem.turning
+        regime[turning] |= Regime.TURNING
+        sigma[turning] = model.lf_sigma_mps2 * model.turning_lf_ratio
     rate = np.full(g + 1, model.lf_rate_per_s)
     if problem.bridge_lf_sigma_mps2 is not None:
         bridged = problem.bridge_lf_sigma_mps2 > 0

@@ -29,13 +29,15 @@ from .errors import PhasefusionError
 from .gnss.preprocess import Preprocessed
 from .gnss.differences import epoch_fit_residuals
 from .gnss.qc import residuals_at_epoch_baselines
-from .likelihood import (Profile, alpha_up_by_likelihood, driving_lf_sigma_by_likelihood, lf_sigma_by_likelihood,
-                         standstill_lf_ratio_by_likelihood, standstill_ratio_by_likelihood, with_driving_alpha_up,
-                         with_driving_lf_sigma)
+from .likelihood import (Profile, alpha_up_by_likelihood, cruising_lf_sigma_by_likelihood,
+                         driving_lf_sigma_by_likelihood, lf_sigma_by_likelihood, standstill_lf_ratio_by_likelihood,
+                         standstill_ratio_by_likelihood, turning_lf_ratio_by_likelihood, with_cruising_lf_sigma,
+                         with_driving_alpha_up, with_driving_lf_sigma)
 from .measurements import rotate_accelerometer
 from .model import StateModel
 from .problem import EstimationProblem, estimation_problem
 from .rules import gap_threshold_s, regular_stretches
+from .standstill_check import checked_model
 from .standstill import standstill_epochs
 
 SAVGOL_WINDOW_S = 0.5
@@ -71,6 +73,12 @@ class Tuning:
             the run never stands (the ratio stays 1) or from ``identify`` alone.
         standstill_lf_ratio: σ_lf while standing over σ_lf while driving; standstill_lf_likelihood:
             its search, lf_driving_likelihood: the driving σ_lf's after it (``likelihood``).
+        standstill_checks: the standstill ratios checked against the smoothed velocity at the
+            standstills, horizontal then up (``phasefusion.standstill_check``); () where the run
+            never stands.
+        turning_lf_ratio: σ_lf while turning over σ_lf while driving otherwise; turning_lf_likelihood
+            and lf_cruising_likelihood: its search and the rest's σ_lf's after it (``likelihood``);
+            None where the run never turns.
         standing_share: the share of the GNSS-only acceleration's samples the structure functions
             left out as standing (``phasefusion.standstill``).
     """
@@ -91,6 +99,10 @@ class Tuning:
     standstill_lf_ratio: float = 1.0
     standstill_lf_likelihood: Profile | None = None
     lf_driving_likelihood: Profile | None = None
+    standstill_checks: tuple = ()
+    turning_lf_ratio: float = 1.0
+    turning_lf_likelihood: Profile | None = None
+    lf_cruising_likelihood: Profile | None = None
     standing_share: float = 0.0
 
     def apply(self, model: StateModel) -> StateModel:
@@ -99,7 +111,7 @@ class Tuning:
                              phase_sigma_elev_m=self.phase_sigma_m[1], phase_sigma_l2_ratio=self.phase_sigma_m[2],
                              accel_sigma_mps2=self.accel_sigma_mps2,
                              standstill_rw_ratio=tuple(self.standstill_rw_ratio),
-                             standstill_lf_ratio=self.standstill_lf_ratio)
+                             standstill_lf_ratio=self.standstill_lf_ratio, turning_lf_ratio=self.turning_lf_ratio)
 
     def parameters(self) -> dict:
         """The identified numbers (what ``apply`` sets, and whether a_lf was seen), JSON-able."""
@@ -107,7 +119,9 @@ class Tuning:
                 "lf_sigma_mps2": self.lf_sigma_mps2, "lf_detected": self.lf_detected,
                 "phase_sigma_m": list(self.phase_sigma_m), "accel_sigma_mps2": self.accel_sigma_mps2,
                 "standstill_rw_ratio": list(self.standstill_rw_ratio), "standing_share": self.standing_share,
-                "standstill_lf_ratio": self.standstill_lf_ratio}
+                "standstill_lf_ratio": self.standstill_lf_ratio, "turning_lf_ratio": self.turning_lf_ratio,
+                "standstill_checks": [{"axes": list(c.axes), "start_q": c.start_q, "q": c.q, "n_eff": c.n_eff,
+                                       "raised": c.raised} for c in self.standstill_checks]}
 
 
 def structure_function(a: np.ndarray, dt_s: float, lags_s) -> tuple[np.ndarray, np.ndarray]:
@@ -314,6 +328,17 @@ def identify_run(run, pre: Preprocessed, problem: EstimationProblem | None = Non
         tuning = dataclasses.replace(tuning, lf_sigma_mps2=chosen.lf_sigma_mps2, lf_driving_likelihood=driving,
                                      standstill_lf_ratio=chosen.standstill_lf_ratio,
                                      autocorrelation=(lags, r, driving.chosen**2 * np.exp(-tuning.lf_rate_per_s * lags)))
+    if inputs.turning.any():  # a_lf's in the turns, then the rest's anew
+        turns = turning_lf_ratio_by_likelihood(tuning.apply(run.model), inputs)
+        tuning = dataclasses.replace(tuning, turning_lf_ratio=turns.chosen, turning_lf_likelihood=turns)
+        cruising = cruising_lf_sigma_by_likelihood(tuning.apply(run.model), inputs)
+        chosen = with_cruising_lf_sigma(tuning.apply(run.model), inputs, cruising.chosen)
+        tuning = dataclasses.replace(tuning, lf_sigma_mps2=chosen.lf_sigma_mps2, lf_cruising_likelihood=cruising,
+                                     standstill_lf_ratio=chosen.standstill_lf_ratio,
+                                     turning_lf_ratio=chosen.turning_lf_ratio)
+    if inputs.standstill.any():  # last: the standstill's α against its own smoothed velocity
+        checked, checks = checked_model(tuning.apply(run.model), inputs)
+        tuning = dataclasses.replace(tuning, standstill_rw_ratio=checked.standstill_rw_ratio, standstill_checks=checks)
     return tuning
 
 

@@ -29,6 +29,9 @@ RTOL_PHASE_NOISE = 0.05  # 30 s of 20 Hz residuals; measured within 2.2 % on see
 # a_lf below R̂'s detection limit, σ by the likelihood: the median over five 60 s runs (measured 1.5 % off;
 # single runs 0.75-1.25 σ_true, a 60 s realisation of a 6 s process holds ten independent values)
 RTOL_LF_BY_LIKELIHOOD = 0.20
+# the turns' σ_lf ratio of a hidden a_lf, median of five 60 s seeds: each seed's is resolved to a
+# factor of about two (measured 0.48-1.85, median 1.25), so the median to ±50 %
+RTOL_TURNING_RATIO = 0.5
 LIMIT_OVER_HIDDEN = 10.0  # the detection limit, taken as σ before, is far above the hidden σ (measured 20-55×)
 
 
@@ -103,8 +106,10 @@ def _tune_hidden_lf(seed, folder):
     run = load_run(result.run_toml)
     tuning = identify_run(run, preprocess(run, PreprocessOptions(troposphere="none")))
     search = tuning.lf_likelihood
+    cruising = tuning.lf_cruising_likelihood  # where the drive turns: the rest's σ_lf after the turns' ratio
+    final = None if search is None else (search.chosen if cruising is None else cruising.chosen)
     return (tuning.lf_detected, None if search is None else search.start, None if search is None else search.at_bound,
-            None if search is None else search.chosen, tuning.lf_sigma_mps2)
+            final, tuning.turning_lf_ratio, tuning.lf_sigma_mps2)
 
 
 @pytest.mark.slow
@@ -116,12 +121,14 @@ def test_likelihood_finds_an_a_lf_too_small_for_the_autocorrelation(tmp_path_fac
     folders = [tmp_path_factory.mktemp(f"model-hidden-{seed}") for seed in seeds]
     with ProcessPoolExecutor(max_workers=2, mp_context=multiprocessing.get_context("spawn")) as pool:
         tuned = list(pool.map(_tune_hidden_lf, seeds, folders))  # one seed per core
-    for seed, (detected, start, at_bound, chosen, sigma) in zip(seeds, tuned):
+    for seed, (detected, start, at_bound, chosen, turning_ratio, sigma) in zip(seeds, tuned):
         assert not detected, seed
         assert start > LIMIT_OVER_HIDDEN * sigma_true, seed  # the detection limit, where the search starts
         assert not at_bound, seed  # a maximum inside the range searched
         assert sigma == chosen, seed
     assert np.median([t[-1] for t in tuned]) == pytest.approx(sigma_true, rel=RTOL_LF_BY_LIKELIHOOD)
+    # one σ_lf throughout in the model scenario: the turns' ratio is one, to what 60 s resolve
+    assert np.median([t[-2] for t in tuned]) == pytest.approx(1.0, rel=RTOL_TURNING_RATIO)
 
 
 def test_tune_command_writes_a_model_the_filter_takes(tmp_path_factory, tmp_path, capsys):
@@ -130,9 +137,11 @@ def test_tune_command_writes_a_model_the_filter_takes(tmp_path_factory, tmp_path
     assert cli.main(["tune", str(result.run_toml), "--out", str(model_path), "--plots", str(tmp_path)]) == 0
     model = read_model_file(model_path)
     assert all(a > 0 for a in model.accel_rw_psd_m2ps5)
-    # the model scenario never stands: one α and one σ_lf throughout, the paper's model
+    # the model scenario never stands: one α throughout and no standstill σ_lf; it turns, so the
+    # turns take a σ_lf of their own
     assert model.standstill_rw_ratio == (1.0, 1.0, 1.0) and model.standstill_lf_ratio == 1.0
-    assert "standstill none found" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "standstill none found" in out and f"sigma_lf there × {model.turning_lf_ratio:.3g}" in out
     # the model scenario's sensor is DC-coupled: its samples are taken as recorded, and the file says so
     assert '[tuned]\naccelerometer = "as-recorded"' in model_path.read_text()
     assert (tmp_path / "structure_function.png").read_bytes()[:4] == b"\x89PNG"
