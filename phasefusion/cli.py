@@ -202,48 +202,66 @@ def _cmd_tune(args) -> int:
     """Identify the process noise (α per axis, Gauss-Markov B and σ) and write a model file."""
     from .gnss.preprocess import accelerometer_mode, preprocess
     from .run import load_run, write_model_file
-    from .tuning import identify_run, write_plots
+    from .tuning import identify_run
 
     run = load_run(args.run)
-    if run.accel is None:
-        raise PhasefusionError(run.path, "tune needs an accelerometer file ([accelerometer]): a GNSS-only run has none")
     tuning = identify_run(run, preprocess(run))
     model = tuning.apply(run.model)
-    lf_how = ("autocorrelation of GNSS-only minus accelerometer for B and sigma_lf" if tuning.lf_detected else
-              "a_lf below the detection limit of the autocorrelation of GNSS-only minus accelerometer:\nB from "
-              "the longest lag, sigma_lf by the filter's likelihood")
+    if tuning.gnss_only:
+        lf_how = "no accelerometer: B, sigma_lf and accel_sigma_mps2 the run's own"
+    elif tuning.lf_detected:
+        lf_how = "autocorrelation of GNSS-only minus accelerometer for B and sigma_lf"
+    else:
+        lf_how = ("a_lf below the detection limit of the autocorrelation of GNSS-only minus accelerometer:\nB from "
+                  "the longest lag, sigma_lf by the filter's likelihood")
     if tuning.standstill_likelihood is not None:
         lf_how += (",\nthe filter's likelihood for standstill_rw_ratio and standstill_lf_ratio, then for the driving's "
                    "sigma_lf;\nstandstill_rw_ratio then checked against the smoothed velocity at the standstills")
     if tuning.turning_lf_likelihood is not None:
         lf_how += ",\nthe filter's likelihood for turning_lf_ratio, then the rest's sigma_lf"
+    by_likelihood = "every axis's" if tuning.gnss_only else "the vertical's"
     comment = (f"identified by phasefusion tune from {run.path.name}: structure function (eq. 14) of the "
-               f"GNSS-only acceleration while driving for alpha\n(the vertical's then by the filter's likelihood), "
+               f"GNSS-only acceleration while driving for alpha\n({by_likelihood} then by the filter's likelihood), "
                f"{lf_how}, "
                f"fixed phase residuals for phase_sigma_m, "
-               f"phase_sigma_elev_m and phase_sigma_l2_ratio,\nthe accelerometers' structure function at lag 0 "
-               f"for accel_sigma_mps2")
+               f"phase_sigma_elev_m and phase_sigma_l2_ratio"
+               + ("" if tuning.gnss_only else ",\nthe accelerometers' structure function at lag 0 for accel_sigma_mps2"))
     path = write_model_file(model, args.out, comment=comment, accelerometer=accelerometer_mode(run))
     a = tuning.alpha_m2ps5
     up = tuning.alpha_up_likelihood
+    start = "the structure function's" if tuning.structure else "the run file's (epochs too far apart for eq. 14)"
     print(f"alpha      E {a[0]:.4g}, N {a[1]:.4g}, U {a[2]:.4g} m²/s⁵ (acceleration random walk, eq. 13; U by "
-          f"likelihood, the structure function's {up.start:.3g}{_unresolved(up)})")
+          f"likelihood, from {start} {up.start:.3g}{_unresolved(up)})")
+    if tuning.gnss_only:
+        horizontal = tuning.alpha_horizontal_likelihood
+        print(f"           E, N by likelihood too (no accelerometer): × {horizontal.chosen:.3g} "
+              f"{start.split(' (')[0]}{_unresolved(horizontal)}")
     ratio, still = tuning.standstill_rw_ratio, tuning.standstill_likelihood
     if still is None:
         print("standstill none found: one alpha throughout")
     else:
         up_still = tuning.standstill_up_likelihood
-        print(f"standstill {100 * tuning.standing_share:.0f} % of the GNSS-only samples; alpha there E, N × {ratio[0]:.3g}, "
-              f"U × {ratio[2]:.3g} (by likelihood"
+        share = (f"{100 * tuning.standing_share:.0f} % of the GNSS-only samples" if tuning.standing_share > 0
+                 else "found (too little driving besides it to leave it out of eq. 14)")
+        print(f"standstill {share}; alpha there E, N × {ratio[0]:.3g}, U × {ratio[2]:.3g} (by likelihood"
               + ("; U at the floor of its search: still, as far as the run can tell" if up_still.at_bound else "") + ")")
-        print(f"           sigma_lf there × {tuning.standstill_lf_ratio:.3g}, driving's {tuning.lf_sigma_mps2:.4g} m/s² "
-              f"(by likelihood{_unresolved(tuning.standstill_lf_likelihood)})")
+        if tuning.standstill_lf_likelihood is not None:
+            print(f"           sigma_lf there × {tuning.standstill_lf_ratio:.3g}, driving's {tuning.lf_sigma_mps2:.4g} m/s² "
+                  f"(by likelihood{_unresolved(tuning.standstill_lf_likelihood)})")
         for check in tuning.standstill_checks:
             axes = "E, N" if check.axes == (0, 1) else "U"
-            verdict = (f"alpha ratio raised {check.start_ratio:.3g} → {check.ratio:.3g} (q {check.q:.2f})" if check.raised
-                       else f"kept (q at most {check.limit:.2f} with {check.n_eff:.0f} independent samples)")
+            if check.raised or check.lowered:
+                verdict = (f"alpha ratio {'raised' if check.raised else 'lowered'} {check.start_ratio:.3g} → "
+                           f"{check.ratio:.3g} (q {check.q:.2f})")
+            else:
+                verdict = f"kept (q within what {check.n_eff:.0f} independent samples tell)"
             print(f"           smoothed velocity {axes} at the standstills: mean v² / mean σ² = {check.start_q:.2f}; "
                   + verdict)
+    if tuning.gnss_only:
+        print("no accel   B, sigma_lf and accel σ are the run file's: nothing to identify them on")
+        _print_phase_and_plots(tuning, args)
+        print(f"wrote      {path}")
+        return EXIT_OK
     if tuning.turning_lf_likelihood is None:
         print("turning    none found: one sigma_lf while driving")
     else:
@@ -255,14 +273,20 @@ def _cmd_tune(args) -> int:
           + ("" if lf is None else f"; below the detection limit {lf.start:.3g} m/s² of the autocorrelation, "
                                    f"sigma by likelihood{_unresolved(lf)}")
           + ("" if tuning.lf_driving_likelihood is None else "; the driving's sigma then by likelihood") + ")")
+    print(f"accel σ    {tuning.accel_sigma_mps2:.4g} m/s² (eq. 14 at lag 0: the accelerometers' white noise)")
+    _print_phase_and_plots(tuning, args)
+    print(f"wrote      {path}")
+    return EXIT_OK
+
+
+def _print_phase_and_plots(tuning, args) -> None:
+    from .tuning import write_plots
+
     print(f"phase      {1e3 * tuning.phase_sigma_m[0]:.2f} mm + {1e3 * tuning.phase_sigma_m[1]:.2f} mm/sin(el) "
           f"per receiver on L1, {tuning.phase_sigma_m[2]:.2f} times that on L2 (from the fixed residuals)")
-    print(f"accel σ    {tuning.accel_sigma_mps2:.4g} m/s² (eq. 14 at lag 0: the accelerometers' white noise)")
     if args.plots:
         for plot in write_plots(tuning, args.plots):
             print(f"plot       {plot}")
-    print(f"wrote      {path}")
-    return EXIT_OK
 
 
 def _cmd_compare(args) -> int:

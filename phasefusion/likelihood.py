@@ -6,15 +6,13 @@ decomposition). ``tune`` maximises it over one parameter at a time, in its logar
 
 - σ_lf where the autocorrelation of GNSS-only minus accelerometer acceleration cannot see a_lf
   (``lf_sigma_by_likelihood``): its detection limit is then only a bound;
-- α_U, the vertical random walk's density, always (``alpha_up_by_likelihood``): the vertical has no
-  accelerometer, and the structure function misreads a smooth road;
+- α_U always (``alpha_up_by_likelihood``), and the horizontal α without accelerometers: nothing
+  else sets v's σ there, and the structure function misreads a smooth road;
 - the standstill's α over the driving's (``standstill_ratio_by_likelihood``) where the run stands:
   its structure function is the GNSS noise's, flat; and a_lf's σ there over the driving's
   (``standstill_lf_ratio_by_likelihood``), then the driving's σ_lf anew (``driving_lf_sigma_by_likelihood``);
-- a_lf's σ while turning over the rest of the driving's (``turning_lf_ratio_by_likelihood``) where
-  the run turns, then the rest's σ_lf anew (``cruising_lf_sigma_by_likelihood``).
-Each search is a bounded Brent search of ``LIKELIHOOD_XATOL``; its evaluations are kept
-(``Profile``) for the plot beside the paper's Fig. 1 analogue.
+- a_lf's σ while turning (``turning_lf_ratio_by_likelihood``), then the rest's σ_lf anew.
+Each is a bounded Brent search of ``LIKELIHOOD_XATOL``, its evaluations kept (``Profile``, plotted).
 """
 
 from __future__ import annotations
@@ -101,6 +99,26 @@ def alpha_up_by_likelihood(model: StateModel, inputs) -> Profile:
     """
     return likelihood_search(model, inputs, lambda m, v: with_driving_alpha_up(model, inputs, v),
                              model.accel_rw_psd_m2ps5[2], *ALPHA_UP_SPAN)
+
+
+def alpha_horizontal_by_likelihood(model: StateModel, inputs) -> Profile:
+    """The horizontal α (E and N scaled alike, their ratio the structure function's) by the
+    likelihood, on a run without an accelerometer: searched as the factor on the model's, from 1
+    down a ``ALPHA_UP_SPAN[0]``-th and up ``ALPHA_UP_SPAN[1]`` times, the standstill's α held.
+
+    Without the accelerometers the random walk alone sets how far v and r move between the GNSS
+    epochs on every axis, as α_U does on the vertical of any run (``alpha_up_by_likelihood``)."""
+    return likelihood_search(model, inputs, lambda m, v: with_driving_alpha_horizontal(model, inputs, v),
+                             1.0, *ALPHA_UP_SPAN)
+
+
+def with_driving_alpha_horizontal(model: StateModel, inputs, factor: float) -> StateModel:
+    """The model with the driving's α_E, α_N times ``factor`` and the standstill's as they were (its
+    ratios renewed); a run that never stands keeps its ratios."""
+    alpha, ratio = model.accel_rw_psd_m2ps5, model.standstill_rw_ratio
+    if inputs.standstill.any():
+        ratio = (ratio[0] / factor, ratio[1] / factor, ratio[2])
+    return model.replace(accel_rw_psd_m2ps5=(alpha[0] * factor, alpha[1] * factor, alpha[2]), standstill_rw_ratio=ratio)
 
 
 def with_driving_alpha_up(model: StateModel, inputs, value: float) -> StateModel:

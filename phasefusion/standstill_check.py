@@ -1,20 +1,17 @@
 """The standstill's α checked against the run itself: its smoothed velocity there is its own error.
 
 Where the vehicle stands (``EstimationProblem.standstill``) its true velocity is nil, so the
-smoother's velocity there is the error the σ must describe. The likelihood cannot see what makes it
-larger than the model says: a time-correlated error per satellite (multipath at a still antenna
-wanders over tens of seconds) projects onto the position as a slow apparent motion, invisible
-against the epochs' white noise in the innovations, and a standstill α at the floor of its search
-then gives a smoothed σ_v two to four times too small. Over the standstills the mean of v̂² against
-the mean of σ_v² is the test (``q``, 1 for an honest σ):
+smoothed velocity there is the error its σ must describe. A time-correlated error per satellite
+(multipath at a still antenna) moves the position slowly; the likelihood, against the epochs'
+white noise, cannot see it, and a standstill α at its search's floor gives a σ_v 2-4 times small.
+The test, over the standstill samples k and the axes i checked (v̂, σ from the compiled RTS pass,
+the batch smoother's own to rounding, under the standstill ratio r of those axes):
 
     q(r) = Σ_k Σ_i v̂_ik² / Σ_k Σ_i σ_ik²          (S1)
 
-over the standstill samples k and the axes i checked, v̂ and σ from the compiled RTS pass (the batch
-smoother's own, to rounding) under the standstill ratio r of those axes. Where q exceeds 1 by more
-than ``SIGNIFICANCE`` standard errors √(2 / n_eff), n_eff the samples over the integrated
-autocorrelation time of z = v̂/σ, r is raised until q(r) = 1: the α the run's own standstills
-support. Only windows around the standstills are smoothed (``CHECK_MARGIN_S`` either side).
+Where q exceeds 1 by ``SIGNIFICANCE`` standard errors √(2 / n_eff) (n_eff: samples over the τ_int
+of z = v̂/σ), r is raised until q(r) = 1; on a GNSS-only run, where it falls as far below, lowered.
+Only windows around the standstills are smoothed.
 """
 
 from __future__ import annotations
@@ -32,6 +29,9 @@ SIGNIFICANCE = 3.0  # standard errors of q above 1 before r is raised (a white r
 # smoothed either side of a standstill: many times the smoother's reach at a standstill's α (1-2 s)
 CHECK_MARGIN_S = 10.0
 RATIO_XTOL = 0.02  # in ln r: 2 %
+# how far below the likelihood's ratio a GNSS-only run's may be lowered: epochs 30 s apart let
+# v wander by α·τ³/3 between them, so a still antenna's α is many decades below any driving one's
+LOWEST_FACTOR = 1e-12
 
 
 @dataclass(frozen=True)
@@ -44,6 +44,7 @@ class StandstillCheck:
         n_eff: the effective independent samples of z = v̂/σ.
         ratio, q: the ratio chosen and q under it (the start's where not raised).
         raised: whether q was significantly above 1, and the ratio raised.
+        lowered: whether q was significantly below 1 on a GNSS-only run, and the ratio lowered.
     """
 
     axes: tuple
@@ -53,11 +54,17 @@ class StandstillCheck:
     ratio: float
     q: float
     raised: bool
+    lowered: bool = False
 
     @property
     def limit(self) -> float:
         """The q above which the ratio is raised: 1 + ``SIGNIFICANCE`` √(2 / n_eff)."""
         return 1.0 + SIGNIFICANCE * np.sqrt(2.0 / max(self.n_eff, 1.0))
+
+    @property
+    def lower_limit(self) -> float:
+        """The q below which a GNSS-only run's ratio is lowered: 1 − ``SIGNIFICANCE`` √(2 / n_eff)."""
+        return 1.0 - SIGNIFICANCE * np.sqrt(2.0 / max(self.n_eff, 1.0))
 
 
 def standstill_windows(inputs) -> list[tuple[float, float]]:
@@ -117,7 +124,10 @@ def effective_samples(z: list) -> float:
 
 def check_standstill_ratio(model: StateModel, inputs, axes=(0, 1)) -> StandstillCheck | None:
     """Test the model's standstill ratio of ``axes`` against the run's standstills (S1) and raise
-    it, within [the model's, 1], to q = 1 where q is significantly above 1.
+    it, within [the model's, 1], to q = 1 where q is significantly above 1; on a GNSS-only run
+    lower it, down to ``LOWEST_FACTOR`` times the model's, where q is significantly below 1. With
+    1 kHz accelerometer steps an α below the likelihood's floor would make the smoother's Q⁻¹
+    ill-conditioned, and there the accelerometers hold the standstill's velocity anyway.
 
     Returns:
         The check, or None where the run never stands.
@@ -135,14 +145,26 @@ def check_standstill_ratio(model: StateModel, inputs, axes=(0, 1)) -> Standstill
     start_q, z = q_of(start)
     n_eff = effective_samples(z)
     check = StandstillCheck(axes, start, start_q, n_eff, start, start_q, False)
+    if start_q < check.lower_limit and inputs.accel_t_rel_s is None:
+        lowest = start * LOWEST_FACTOR
+        low_q, _ = q_of(lowest)
+        if low_q < 1.0:
+            return StandstillCheck(axes, start, start_q, n_eff, lowest, low_q, False, True)
+        ratio = _root(q_of, lowest, start)
+        return StandstillCheck(axes, start, start_q, n_eff, ratio, q_of(ratio)[0], False, True)
     if start_q <= check.limit or start >= 1.0:
         return check
     top_q, _ = q_of(1.0)
     if top_q > 1.0:  # even the driving's α leaves the standstill's σ too small: take it
         return StandstillCheck(axes, start, start_q, n_eff, 1.0, top_q, True)
-    log_ratio = optimize.brentq(lambda x: np.log(q_of(float(np.exp(x)))[0]), np.log(start), 0.0, xtol=RATIO_XTOL)
-    ratio = float(np.exp(log_ratio))
+    ratio = _root(q_of, start, 1.0)
     return StandstillCheck(axes, start, start_q, n_eff, ratio, q_of(ratio)[0], True)
+
+
+def _root(q_of, low: float, high: float) -> float:
+    """The ratio in [low, high] with q = 1 (q falls as the ratio grows), to ``RATIO_XTOL`` in ln r."""
+    return float(np.exp(optimize.brentq(lambda x: np.log(q_of(float(np.exp(x)))[0]), np.log(low), np.log(high),
+                                        xtol=RATIO_XTOL)))
 
 
 def checked_model(model: StateModel, inputs) -> tuple[StateModel, tuple]:

@@ -29,7 +29,8 @@ from .errors import PhasefusionError
 from .gnss.preprocess import Preprocessed
 from .gnss.differences import epoch_fit_residuals
 from .gnss.qc import residuals_at_epoch_baselines
-from .likelihood import (Profile, alpha_up_by_likelihood, cruising_lf_sigma_by_likelihood,
+from .likelihood import (Profile, alpha_horizontal_by_likelihood, alpha_up_by_likelihood,
+                         cruising_lf_sigma_by_likelihood, with_driving_alpha_horizontal,
                          driving_lf_sigma_by_likelihood, lf_sigma_by_likelihood, standstill_lf_ratio_by_likelihood,
                          standstill_ratio_by_likelihood, turning_lf_ratio_by_likelihood, with_cruising_lf_sigma,
                          with_driving_alpha_up, with_driving_lf_sigma)
@@ -81,6 +82,9 @@ class Tuning:
             None where the run never turns.
         standing_share: the share of the GNSS-only acceleration's samples the structure functions
             left out as standing (``phasefusion.standstill``).
+        gnss_only: identified on a run without an accelerometer (``identify_gnss_only``): B, σ_lf
+            and the accelerometer noise are the model's, and alpha_horizontal_likelihood is the
+            search that chose the horizontal α (E, N scaled alike) from the structure function's.
     """
 
     alpha_m2ps5: tuple
@@ -104,6 +108,8 @@ class Tuning:
     turning_lf_likelihood: Profile | None = None
     lf_cruising_likelihood: Profile | None = None
     standing_share: float = 0.0
+    gnss_only: bool = False
+    alpha_horizontal_likelihood: Profile | None = None
 
     def apply(self, model: StateModel) -> StateModel:
         return model.replace(accel_rw_psd_m2ps5=tuple(self.alpha_m2ps5), lf_rate_per_s=self.lf_rate_per_s,
@@ -121,7 +127,8 @@ class Tuning:
                 "standstill_rw_ratio": list(self.standstill_rw_ratio), "standing_share": self.standing_share,
                 "standstill_lf_ratio": self.standstill_lf_ratio, "turning_lf_ratio": self.turning_lf_ratio,
                 "standstill_checks": [{"axes": list(c.axes), "start_q": c.start_q, "q": c.q, "n_eff": c.n_eff,
-                                       "raised": c.raised} for c in self.standstill_checks]}
+                                       "raised": c.raised, "lowered": c.lowered} for c in self.standstill_checks],
+                "gnss_only": self.gnss_only}
 
 
 def structure_function(a: np.ndarray, dt_s: float, lags_s) -> tuple[np.ndarray, np.ndarray]:
@@ -291,10 +298,14 @@ def gnss_acceleration(pre: Preprocessed):
 
 def identify_run(run, pre: Preprocessed, problem: EstimationProblem | None = None) -> Tuning:
     """``identify`` on a run with an accelerometer, its samples and θ as the filter takes them
-    (``estimation_problem``), then what the filter's likelihood chooses (``phasefusion.likelihood``):
-    α_U, and σ_lf where the autocorrelation cannot see a_lf."""
+    (``estimation_problem``), or ``identify_gnss_only`` on one without; then what the filter's
+    likelihood chooses (``phasefusion.likelihood``): α_U (and without an accelerometer the
+    horizontal α too), the standstill's and the turns' ratios, σ_lf where the autocorrelation cannot
+    see a_lf; last the standstill's α against its own smoothed velocity (``standstill_check``)."""
 
     inputs = estimation_problem(run, pre) if problem is None else problem
+    if inputs.accel_t_rel_s is None:
+        return _identify_gnss_only_run(run, pre, inputs)
     grade_offset = None
     if inputs.accel_grade_coupling_per_s is not None:  # what the filter adds back of the heights' grade
         grade_offset = inputs.accel_enu_mps2 - np.column_stack(rotate_accelerometer(
@@ -336,10 +347,38 @@ def identify_run(run, pre: Preprocessed, problem: EstimationProblem | None = Non
         tuning = dataclasses.replace(tuning, lf_sigma_mps2=chosen.lf_sigma_mps2, lf_cruising_likelihood=cruising,
                                      standstill_lf_ratio=chosen.standstill_lf_ratio,
                                      turning_lf_ratio=chosen.turning_lf_ratio)
-    if inputs.standstill.any():  # last: the standstill's α against its own smoothed velocity
-        checked, checks = checked_model(tuning.apply(run.model), inputs)
-        tuning = dataclasses.replace(tuning, standstill_rw_ratio=checked.standstill_rw_ratio, standstill_checks=checks)
-    return tuning
+    return _checked(tuning, run, inputs)
+
+
+def _checked(tuning: Tuning, run, inputs) -> Tuning:
+    """Last: the standstill's α against its own smoothed velocity, where the run stands."""
+    if not inputs.standstill.any():
+        return tuning
+    checked, checks = checked_model(tuning.apply(run.model), inputs)
+    return dataclasses.replace(tuning, standstill_rw_ratio=checked.standstill_rw_ratio, standstill_checks=checks)
+
+
+def _identify_gnss_only_run(run, pre: Preprocessed, inputs) -> Tuning:
+    """``identify_gnss_only``, then by the likelihood the standstill's ratio, the horizontal α and α_U
+    (nothing but the random walk sets how far v and r move between epochs on any axis), and the
+    vertical's standstill ratio; then the check."""
+    tuning = identify_gnss_only(pre, run.model)
+    if inputs.standstill.any():
+        still = standstill_ratio_by_likelihood(tuning.apply(run.model), inputs)
+        tuning = dataclasses.replace(tuning, standstill_rw_ratio=(still.chosen,) * 3, standstill_likelihood=still)
+    horizontal = alpha_horizontal_by_likelihood(tuning.apply(run.model), inputs)
+    chosen = with_driving_alpha_horizontal(tuning.apply(run.model), inputs, horizontal.chosen)
+    tuning = dataclasses.replace(tuning, alpha_m2ps5=chosen.accel_rw_psd_m2ps5, alpha_horizontal_likelihood=horizontal,
+                                 standstill_rw_ratio=chosen.standstill_rw_ratio)
+    profile = alpha_up_by_likelihood(tuning.apply(run.model), inputs)
+    chosen = with_driving_alpha_up(tuning.apply(run.model), inputs, profile.chosen)
+    tuning = dataclasses.replace(tuning, alpha_m2ps5=chosen.accel_rw_psd_m2ps5, alpha_up_likelihood=profile,
+                                 standstill_rw_ratio=chosen.standstill_rw_ratio)
+    if inputs.standstill.any():
+        up = standstill_ratio_by_likelihood(tuning.apply(run.model), inputs, axes=(2,))
+        tuning = dataclasses.replace(tuning, standstill_rw_ratio=(*tuning.standstill_rw_ratio[:2], up.chosen),
+                                     standstill_up_likelihood=up)
+    return _checked(tuning, run, inputs)
 
 
 def identify(pre: Preprocessed, accel_t_rel_s, ax_mps2, ay_mps2, theta_rad, grade_coupling_per_s=None,
@@ -395,7 +434,30 @@ def identify(pre: Preprocessed, accel_t_rel_s, ax_mps2, ay_mps2, theta_rad, grad
     B, var, detected = gauss_markov_parameters(lags, r, window, int(np.count_nonzero(np.isfinite(d[:, 0]))))
     sigma_lf = float(np.sqrt(var))
 
-    longest = np.clip(1.0 / B, MAX_ALPHA_LAGS_WINDOWS * SAVGOL_WINDOW_S, 2 * MAX_ALPHA_LAGS_WINDOWS * SAVGOL_WINDOW_S)
+    alpha, structure = random_walk_alpha(driving, dt_g, 1.0 / B)
+    for name, a in (("east", a_e), ("north", a_n)):
+        tau, q = structure_function(a, dt_a, np.geomspace(*ACCEL_LAGS_S, N_LAGS))
+        structure[f"{name} accelerometer"] = (tau, q, None)
+    fitted = var * np.exp(-B * lags)
+    accel_sigma = float(np.sqrt(np.mean([accelerometer_noise(a) ** 2 for a in (a_e, a_n)])))
+    return Tuning(alpha, B, sigma_lf, structure, (lags, r, fitted),
+                  phase_noise(pre), accel_sigma, lf_detected=detected, standing_share=standing_share)
+
+
+MIN_ALPHA_M2PS5 = 1e-6  # a structure function flat to its noise (a still antenna) gives α at this floor
+
+
+def random_walk_alpha(driving: np.ndarray, dt_g: float, time_constant_s: float) -> tuple[tuple, dict]:
+    """α per axis E, N, U (eq. 13) from the structure function (eq. 14) of the GNSS-only acceleration
+    (k, 3), over lags from the Savitzky-Golay window to ``time_constant_s`` (held between
+    ``MAX_ALPHA_LAGS_WINDOWS`` and twice that many windows), fitted up to Q̂'s peak but not before
+    ``MIN_ALPHA_LAGS_WINDOWS`` windows; and per axis name (lags_s, Q̂, fitted line).
+
+    Raises:
+        PhasefusionError: too little acceleration for eq. (14) at the shortest lag.
+    """
+    longest = np.clip(time_constant_s, MAX_ALPHA_LAGS_WINDOWS * SAVGOL_WINDOW_S,
+                      2 * MAX_ALPHA_LAGS_WINDOWS * SAVGOL_WINDOW_S)
     alpha_lags = np.geomspace(SAVGOL_WINDOW_S, longest, N_LAGS)
     structure, alpha = {}, []
     for j, name in enumerate(("east", "north", "up")):
@@ -407,15 +469,26 @@ def identify(pre: Preprocessed, accel_t_rel_s, ax_mps2, ay_mps2, theta_rad, grad
         # random walk is fitted to the rise, up to Q̂'s peak
         top = max(int(np.argmax(q)), int(np.searchsorted(tau, MIN_ALPHA_LAGS_WINDOWS * SAVGOL_WINDOW_S)))
         value, c = fit_random_walk(tau[: top + 1], q[: top + 1])
-        alpha.append(value)
+        alpha.append(max(value, MIN_ALPHA_M2PS5))
         structure[name] = (tau[: top + 1], q[: top + 1], c + value * tau[: top + 1])
-    for name, a in (("east", a_e), ("north", a_n)):
-        tau, q = structure_function(a, dt_a, np.geomspace(*ACCEL_LAGS_S, N_LAGS))
-        structure[f"{name} accelerometer"] = (tau, q, None)
-    fitted = var * np.exp(-B * lags)
-    accel_sigma = float(np.sqrt(np.mean([accelerometer_noise(a) ** 2 for a in (a_e, a_n)])))
-    return Tuning(tuple(max(a, 1e-6) for a in alpha), B, sigma_lf, structure, (lags, r, fitted),
-                  phase_noise(pre), accel_sigma, lf_detected=detected, standing_share=standing_share)
+    return tuple(alpha), structure
+
+
+def identify_gnss_only(pre: Preprocessed, model: StateModel) -> Tuning:
+    """α per axis (eq. 13-14 on the GNSS-only acceleration while driving, up to lags of
+    ``MAX_ALPHA_LAGS_WINDOWS`` windows: there is no a_lf to bound them) and the phase noise from the
+    fixed residuals, for a run without an accelerometer. B, σ_lf and the accelerometer noise have
+    nothing to act on and keep the model's (``Tuning.gnss_only``). Epochs too far apart for eq.
+    (14)'s lags (a 30 s reference-station log) keep the model's α, for the likelihood to start from."""
+    t_g, a_g, dt_g = gnss_acceleration(pre)
+    driving, standing_share = driving_acceleration(pre, t_g, a_g, dt_g)
+    try:
+        alpha, structure = random_walk_alpha(driving, dt_g, 0.0)
+    except PhasefusionError:  # epochs too far apart for eq. (14)'s lags: the likelihood starts from the model's
+        alpha, structure = model.accel_rw_psd_m2ps5, {}
+    return Tuning(alpha, model.lf_rate_per_s, model.lf_sigma_mps2, structure, (np.zeros(0), np.zeros(0), np.zeros(0)),
+                  phase_noise(pre), model.accel_sigma_mps2, lf_detected=False, standing_share=standing_share,
+                  gnss_only=True)
 
 
 def driving_acceleration(pre: Preprocessed, t_g, a_g, dt_g) -> tuple[np.ndarray, float]:

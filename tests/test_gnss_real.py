@@ -94,3 +94,30 @@ def test_ionosphere_fit_moves_the_baseline_as_rtklib_iono_free_does(run):
         pre = preprocess(run15, PreprocessOptions(ionosphere=iono))
         means.append(pre.epochs.loc[pre.epochs.fixed, ["e_m", "n_m"]].mean().to_numpy())
     np.testing.assert_allclose(means[1] - means[0], IONO_SHIFT_HORIZONTAL_M, atol=ATOL_IONO_SHIFT_M)
+
+
+# GNSS-only tune on the static pair (issue 17): the velocity σ after tune against the RMS of the
+# velocity itself (truth 0), per axis over the epochs after the first two minutes. Measured: filter
+# 1.24-1.30, RTS 0.84-1.11 (the RTS's is matched to its own errors by the standstill check, S1;
+# the filter's is not); untuned, 1.6e4-4e5.
+VELOCITY_SD_OVER_RMS = (0.7, 1.5)
+SETTLED_S = 120.0
+
+
+def test_gnss_only_tune_gives_a_static_rover_velocity_sigma_of_its_real_size(run, tmp_path, capsys):
+    from phasefusion.kalman_baseline.solve import filter_run
+    from phasefusion.run import read_model_file
+
+    model_path = tmp_path / "model.toml"
+    assert cli.main(["tune", str(run.path), "--out", str(model_path)]) == 0
+    out = capsys.readouterr().out
+    assert "E, N by likelihood too (no accelerometer)" in out and "lowered" in out
+    model = read_model_file(model_path)
+    assert model.accel_sigma_mps2 == run.model.accel_sigma_mps2 and model.lf_sigma_mps2 == run.model.lf_sigma_mps2
+    pre = preprocess(run)
+    for smooth_rts in (False, True):
+        table = filter_run(run, model, smooth_rts=smooth_rts, pre=pre).solution
+        settled = table[table.gps_time_s > table.gps_time_s.iloc[0] + SETTLED_S]
+        for axis in ("ve_mps", "vn_mps", "vu_mps"):
+            ratio = np.median(settled[f"sd_{axis}"]) / np.sqrt(np.mean(settled[axis] ** 2))
+            assert VELOCITY_SD_OVER_RMS[0] <= ratio <= VELOCITY_SD_OVER_RMS[1], (smooth_rts, axis, ratio)

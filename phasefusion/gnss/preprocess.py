@@ -507,7 +507,8 @@ def preprocess(run: Run, options: PreprocessOptions | None = None, progress=None
                               sd.elevation_rad, sd.elevation_ref_rad, approx_enu)
 
     say("corrections")
-    fixed = _fixed_rows(sd, amb, paired.n)
+    # a row whose phase is missing at this epoch (a blank L1 or L2 in the file) is not used, fixed or not
+    fixed = _fixed_rows(sd, amb, paired.n) & np.all(np.isfinite(phase_m), axis=1)
     ambiguity = snapped_values(amb)[amb.arc]
     masked = sd.elevation_rad >= np.radians(model.elevation_mask_deg)
     baseline, _ = epoch_baselines(sd, phase_m - ambiguity * WAVELENGTHS_M, var_phase, fixed & masked, paired.n)
