@@ -23,6 +23,8 @@ import pandas as pd
 from scipy import stats
 
 from phasefusion.errors import PhasefusionError
+# integrated_autocorrelation_time and SOKAL_WINDOW_C stay importable from here
+from phasefusion.statistics import SOKAL_WINDOW_C, integrated_autocorrelation_time  # noqa: F401
 # COVERAGE_FACTOR and HONEST_COVERAGE stay importable from here (the rules' own names)
 from phasefusion.rules import (COVERAGE_FACTOR, DRIVING_REGIMES, HONEST_COVERAGE, STANDSTILL_SPEED_KMH,
                               driving_regimes)
@@ -30,7 +32,6 @@ from phasefusion.tables import QUANTITY_COLUMNS, STATUS_VALUES
 
 BLOCKS = {"position": ("e_m", "n_m", "u_m"), "velocity": ("ve_mps", "vn_mps", "vu_mps")}
 BAND_PROBABILITY = 0.95  # two-sided bands: of the NEES mean, and of an honest k = 2 coverage
-SOKAL_WINDOW_C = 5.0  # Sokal's window constant for the integrated autocorrelation time
 MAX_CORRELATION_SAMPLES = 100_000  # longer series are thinned for τ_int (an FFT of 10⁶ samples is slow)
 TIME_TOLERANCE_S = 1e-6  # a solution time this close to the truth's ends counts as inside (1 µs ≪ 1 ms)
 SD_PERCENTILE = 95.0
@@ -62,33 +63,6 @@ def truth_at(truth: pd.DataFrame, gps_time_s: np.ndarray, source=None) -> pd.Dat
                                        "the truth would be extrapolated")
     t = np.clip(t, t_truth[0], t_truth[-1])
     return pd.DataFrame({c: np.interp(t, t_truth, truth[c].to_numpy(float)) for c in QUANTITY_COLUMNS})
-
-
-def integrated_autocorrelation_time(x: np.ndarray, c: float = SOKAL_WINDOW_C) -> float:
-    """τ_int = 1 + 2 Σ_{k=1..W} ρ(k) of a series, in samples, with Sokal's automatic window W.
-
-    Args:
-        x: (n,) the series.
-        c: window constant: W is the first lag with W ≥ c τ(W).
-
-    Returns:
-        τ_int in [1, n]; 1 for a constant series (nothing to correlate), n for a series shorter
-        than about four windows (its correlation cannot be told from a trend). The estimate's own
-        relative standard error is about √(2(2W + 1)/n): a band built on it is approximate.
-    """
-    x = np.asarray(x, float) - np.mean(x)
-    n = x.size
-    spectrum = np.fft.rfft(x, 2 * n)
-    acov = np.fft.irfft(spectrum * np.conj(spectrum), 2 * n)[:n]
-    if n < 2 or acov[0] <= 0:
-        return 1.0
-    rho = acov / acov[0]
-    tau = 2.0 * np.cumsum(rho) - 1.0  # τ(W) = 1 + 2 Σ_{k=1..W} ρ(k)
-    windowed = np.flatnonzero(np.arange(n) >= c * tau)
-    W = windowed[0] if windowed.size else n - 1
-    # removing the sample mean lowers every ρ̂(k) by about τ/n: undo it over the 2W + 1 lags summed
-    shrink = 1.0 - (2 * W + 1) / n
-    return float(np.clip(tau[W] / shrink if shrink > 0.5 else n, 1.0, n))
 
 
 def nees_band(mean_dim: int, dof: float, probability: float = BAND_PROBABILITY) -> tuple[float, float]:

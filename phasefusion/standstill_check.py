@@ -21,9 +21,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import optimize
 
-from .eval.metrics import integrated_autocorrelation_time
 from .kalman_baseline.fast_rts import rts_smooth_fast
 from .model import VEL, StateModel
+from .statistics import integrated_autocorrelation_time
 
 SIGNIFICANCE = 3.0  # standard errors of q above 1 before r is raised (a white run keeps its r)
 # smoothed either side of a standstill: many times the smoother's reach at a standstill's α (1-2 s)

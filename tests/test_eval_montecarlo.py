@@ -369,8 +369,12 @@ def test_twenty_seeds_resume_does_no_work(twenty):
         tuned = [json.loads(mc.result_path(out, s).read_text())["tuned"] for s in range(TWENTY)]
         assert len({t["alpha_m2ps5"][2] for t in tuned}) == TWENTY
         assert all(0.0 < t["lf_sigma_mps2"] < 0.01 for t in tuned)
-        # every run stands for its first 10 s: the standstill's α is its own, far below the driving's
-        assert all(0.4 < t["standing_share"] < 0.7 and max(t["standstill_rw_ratio"]) < 0.01 for t in tuned)
+        # every run stands for its first 10 s: the vertical's standstill α is its own, far below the
+        # driving's; the horizontal's smoothed velocity there was several times its σ (mean v² over
+        # mean σ² 5.8-17.5), and the check raised that ratio (phasefusion.standstill_check)
+        assert all(0.4 < t["standing_share"] < 0.7 and t["standstill_rw_ratio"][2] < 0.01 for t in tuned)
+        horizontal = [t["standstill_checks"][0] for t in tuned]
+        assert all(c["raised"] and c["q"] < c["start_q"] for c in horizontal)
         assert all(0.0 < t["standstill_lf_ratio"] < 1.0 for t in tuned)  # the restoration errs less standing
         for name in ESTIMATORS:
             moving = summary["checks"][name]["coverage_k2"]["regimes"]["moving"]["columns"]

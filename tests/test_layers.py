@@ -23,7 +23,7 @@ FOLDERS = {"phasefusion": "phasefusion", "kalman_baseline": "phasefusion.kalman_
 LAYERS = (
     ("core", ("phasefusion", "phasefusion.constants", "phasefusion.errors", "phasefusion.atomic",
               "phasefusion.gpstime", "phasefusion.rules", "phasefusion.frames", "phasefusion.model",
-              "phasefusion.measurements", "phasefusion.gnss.ephemeris")),
+              "phasefusion.measurements", "phasefusion.gnss.ephemeris", "phasefusion.statistics")),
     ("io", ("phasefusion.run", "phasefusion.tables", "phasefusion.gnss.rinex_header", "phasefusion.gnss.rinex_obs",
             "phasefusion.gnss.rinex_nav")),
     ("preprocessing", ("phasefusion.gnss", "phasefusion.accel_restore", "phasefusion.standstill",
@@ -31,7 +31,7 @@ LAYERS = (
     ("simulation", ("phasefusion.sim",)),
     ("problem", ("phasefusion.problem", "phasefusion.schedule")),
     ("estimators", ("phasefusion.kalman_baseline", "phasefusion.smoother")),
-    ("identification", ("phasefusion.likelihood", "phasefusion.tuning")),
+    ("identification", ("phasefusion.likelihood", "phasefusion.tuning", "phasefusion.standstill_check")),
     ("eval", ("phasefusion.eval",)),
     ("cli", ("phasefusion.cli", "phasefusion.__main__")),
 )

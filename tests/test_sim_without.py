@@ -44,7 +44,7 @@ def full(tmp_path_factory):
 def test_each_switch_changes_only_the_files_its_effect_reaches(full, tmp_path_factory, effect):
     _, meta_full, folder_full = full
     _, meta, folder = simulated(tmp_path_factory, SCENARIO, SEED, duration_s=DURATION_S, without=(effect,))
-    assert meta["without"] == [effect] and meta_full["without"] == []
+    assert meta["without"] == [effect] and "without" not in meta_full
     truth, truth_full = (pd.read_parquet(f / "truth.parquet") for f in (folder, folder_full))
     for column in QUANTITY_COLUMNS:  # the same drive
         np.testing.assert_array_equal(truth[column].to_numpy(), truth_full[column].to_numpy(), err_msg=column)

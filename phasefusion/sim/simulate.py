@@ -352,7 +352,6 @@ def _write_files(folder, plan, eph, sims, setups, accel, frame, t0_s, options, b
     meta = {
         "phasefusion_version": __version__, "scenario": scenario, "seed": seed, "duration_s": duration,
         "t0_gps_s": t0_s, "accel_rate_hz": ACCEL_RATE_HZ, "gnss_rate_hz": options.gnss_rate_hz,
-        "without": list(options.without),
         "base_rate_hz": base_rate, "tracking_mask_deg": TRACKING_MASK_DEG,
         "reference_ecef_m": frame.origin_ecef_m, "slips": slips,
         "rover_blocked": [{"start_rel_s": a, "end_rel_s": b, "sats": None if w is None else [f"G{p:02d}" for p in w]}
@@ -365,6 +364,8 @@ def _write_files(folder, plan, eph, sims, setups, accel, frame, t0_s, options, b
         "accelerometer": plan.accelerometer, "theta_deg": plan.theta_deg,
         "model_parameters": plan.model_overrides, "notes": plan.notes,
     }
+    if options.without:  # written only then: a run with every effect writes the files it always did
+        meta["without"] = list(options.without)
     if plan.vehicle is not None:  # every drawn effect, so that what the sensor felt can be re-derived
         meta["vehicle"] = plan.vehicle
     if plan.noise.multipath is not None:  # each receiver's environment, named by its model
