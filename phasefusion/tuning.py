@@ -453,25 +453,44 @@ def random_walk_alpha(driving: np.ndarray, dt_g: float, time_constant_s: float) 
     ``MAX_ALPHA_LAGS_WINDOWS`` and twice that many windows), fitted up to Q̂'s peak but not before
     ``MIN_ALPHA_LAGS_WINDOWS`` windows; and per axis name (lags_s, Q̂, fitted line).
 
+    E and N take one α, half the fit of Q̂_E + Q̂_N: that sum does not depend on the heading, and
+    a vehicle's manoeuvres are not aligned with East and North. Fitted per axis (the paper's way)
+    a drive along one direction leaves the axis across it at the floor, and a lane change then
+    finds a filter that holds that axis's acceleration constant.
+
     Raises:
         PhasefusionError: too little acceleration for eq. (14) at the shortest lag.
     """
     longest = np.clip(time_constant_s, MAX_ALPHA_LAGS_WINDOWS * SAVGOL_WINDOW_S,
                       2 * MAX_ALPHA_LAGS_WINDOWS * SAVGOL_WINDOW_S)
     alpha_lags = np.geomspace(SAVGOL_WINDOW_S, longest, N_LAGS)
-    structure, alpha = {}, []
-    for j, name in enumerate(("east", "north", "up")):
+    curves = []
+    for j in range(3):
         tau, q = structure_function(driving[:, j], dt_g, alpha_lags)  # eq. (14) on the GNSS-only r̈
         if tau.size < 2:
             raise PhasefusionError(None, f"too little GNSS-only acceleration to tune: eq. (14) wants "
                                          f"{MIN_PAIRS_S:g} s of pairs at a lag of {SAVGOL_WINDOW_S:g} s and more")
-        # a manoeuvre's acceleration decorrelates after its length and Q̂ levels off there: the
-        # random walk is fitted to the rise, up to Q̂'s peak
-        top = max(int(np.argmax(q)), int(np.searchsorted(tau, MIN_ALPHA_LAGS_WINDOWS * SAVGOL_WINDOW_S)))
-        value, c = fit_random_walk(tau[: top + 1], q[: top + 1])
-        alpha.append(max(value, MIN_ALPHA_M2PS5))
-        structure[name] = (tau[: top + 1], q[: top + 1], c + value * tau[: top + 1])
-    return tuple(alpha), structure
+        curves.append((tau, q))
+    (tau_h, q_e), (_, q_n) = curves[0], curves[1]  # the same lags: a standing or missing sample is so on every axis
+    top_h = _fit_top(tau_h, q_e + q_n)
+    horizontal, _ = fit_random_walk(tau_h[: top_h + 1], (q_e + q_n)[: top_h + 1])
+    horizontal = max(horizontal / 2.0, MIN_ALPHA_M2PS5)
+    tau_u, q_u = curves[2]
+    top_u = _fit_top(tau_u, q_u)
+    up, c_u = fit_random_walk(tau_u[: top_u + 1], q_u[: top_u + 1])
+    structure = {}
+    for name, q in (("east", q_e), ("north", q_n)):  # each axis's curve, the common slope through it
+        t, y = tau_h[: top_h + 1], q[: top_h + 1]
+        structure[name] = (t, y, np.mean(y - horizontal * t) + horizontal * t)
+    structure["up"] = (tau_u[: top_u + 1], q_u[: top_u + 1], c_u + up * tau_u[: top_u + 1])
+    return (horizontal, horizontal, max(up, MIN_ALPHA_M2PS5)), structure
+
+
+def _fit_top(tau: np.ndarray, q: np.ndarray) -> int:
+    """The last lag of the fit: a manoeuvre's acceleration decorrelates after its length and Q̂
+    levels off there, so the random walk is fitted to the rise, up to Q̂'s peak, but not before
+    ``MIN_ALPHA_LAGS_WINDOWS`` windows."""
+    return max(int(np.argmax(q)), int(np.searchsorted(tau, MIN_ALPHA_LAGS_WINDOWS * SAVGOL_WINDOW_S)))
 
 
 def identify_gnss_only(pre: Preprocessed, model: StateModel) -> Tuning:

@@ -191,3 +191,26 @@ def test_tune_refuses_a_run_too_short_for_the_structure_function(tmp_path_factor
     err = capsys.readouterr().err.strip()
     assert "too little GNSS-only acceleration to tune" in err and len(err.splitlines()) == 1
     assert not model_path.exists()
+
+
+RTOL_ROTATION = 1e-9  # Q̂_E + Q̂_N of a rotated acceleration: the same sums, to rounding
+
+
+def test_one_horizontal_alpha_whatever_the_heading():
+    """A random-walk acceleration along one direction: the horizontal α is the same (one value for
+    E and N) whichever way that direction points, and a drive due north leaves east off the floor."""
+    from phasefusion.tuning import MIN_ALPHA_M2PS5, random_walk_alpha
+
+    rng = np.random.default_rng(17)
+    dt, n = 0.05, 2400  # 120 s of 20 Hz GNSS-only acceleration
+    along = np.cumsum(rng.normal(0.0, np.sqrt(0.4 * dt), n))  # α = 0.4 m²/s⁵ along the road
+    up = np.cumsum(rng.normal(0.0, np.sqrt(0.01 * dt), n))
+    alphas = []
+    for heading in np.radians([0.0, 37.0, 90.0]):
+        driving = np.column_stack([along * np.sin(heading), along * np.cos(heading), up])
+        alpha, structure = random_walk_alpha(driving, dt, 8.0)
+        assert alpha[0] == alpha[1] > 100 * MIN_ALPHA_M2PS5
+        assert set(structure) == {"east", "north", "up"}
+        alphas.append(alpha)
+    np.testing.assert_allclose(alphas[1], alphas[0], rtol=RTOL_ROTATION)
+    np.testing.assert_allclose(alphas[2], alphas[0], rtol=RTOL_ROTATION)
