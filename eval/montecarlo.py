@@ -33,7 +33,7 @@ from phasefusion.gnss.preprocess import preprocess, run_options
 from phasefusion.problem import estimation_problem
 from phasefusion.run import load_run, model_from_table, model_to_table, read_model_file
 from phasefusion.sim.scenarios import SCENARIOS
-from phasefusion.sim.simulate import SimulationOptions, simulate
+from phasefusion.sim.simulate import SimulationOptions, effects_from_list, simulate
 from phasefusion.tuning import identify_run
 
 from .compare import estimate
@@ -451,7 +451,7 @@ def cmd_montecarlo(args) -> int:
     summary = montecarlo(args.scenario, args.runs, args.out, duration_s=args.duration, scheduler=args.scheduler,
                          workers=args.workers, resume=args.resume, estimators=estimators, progress=not args.quiet,
                          model_file=args.model, tune=args.tune, accelerometer=args.accelerometer,
-                         without=tuple(e.strip() for e in (args.without or "").split(",") if e.strip()))
+                         without=effects_from_list(args.without))
     execution = summary["execution"]
     print(f"runs      {summary['completed']} of {summary['runs']} complete ({execution['skipped']} resumed, "
           f"{execution['submitted']} run on {execution['scheduler'] or 'no cluster'} in {execution['wall_s']:.1f} s)")

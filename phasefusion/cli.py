@@ -80,23 +80,12 @@ def _cmd_check(args) -> int:
     return EXIT_OK
 
 
-def _effects(text: str | None) -> tuple:
-    """``--without`` as a tuple of ``sim.simulate.PHYSICS`` names; an unknown one is refused by name."""
-    from .sim.simulate import PHYSICS
-
-    effects = tuple(e.strip() for e in (text or "").split(",") if e.strip())
-    unknown = [e for e in effects if e not in PHYSICS]
-    if unknown:
-        raise PhasefusionError(None, f"--without {', '.join(unknown)}: choose from {', '.join(PHYSICS)}")
-    return effects
-
-
 def _cmd_simulate(args) -> int:
     """Simulate a run of a scenario into a folder."""
-    from .sim.simulate import SimulationOptions, simulate
+    from .sim.simulate import SimulationOptions, effects_from_list, simulate
 
     options = SimulationOptions(duration_s=args.duration, gnss_rate_hz=args.rate, base_rate_hz=args.base_rate,
-                                atmosphere=not args.no_atmosphere, without=_effects(args.without),
+                                atmosphere=not args.no_atmosphere, without=effects_from_list(args.without),
                                 accelerometer=args.accelerometer)
     result = simulate(args.scenario, args.seed, args.out, options, progress=not args.quiet)
     print(f"wrote {result.run_toml}")
@@ -229,13 +218,14 @@ def _cmd_tune(args) -> int:
     path = write_model_file(model, args.out, comment=comment, accelerometer=accelerometer_mode(run))
     a = tuning.alpha_m2ps5
     up = tuning.alpha_up_likelihood
-    start = "the structure function's" if tuning.structure else "the run file's (epochs too far apart for eq. 14)"
+    start = "the structure function's" if tuning.structure else "the run file's"
+    why = "" if tuning.structure else " (epochs too far apart for eq. 14)"
     print(f"alpha      E {a[0]:.4g}, N {a[1]:.4g}, U {a[2]:.4g} m²/s⁵ (acceleration random walk, eq. 13; U by "
-          f"likelihood, from {start} {up.start:.3g}{_unresolved(up)})")
+          f"likelihood, from {start}{why} {up.start:.3g}{_unresolved(up)})")
     if tuning.gnss_only:
         horizontal = tuning.alpha_horizontal_likelihood
         print(f"           E, N by likelihood too (no accelerometer): × {horizontal.chosen:.3g} "
-              f"{start.split(' (')[0]}{_unresolved(horizontal)}")
+              f"{start}{_unresolved(horizontal)}")
     ratio, still = tuning.standstill_rw_ratio, tuning.standstill_likelihood
     if still is None:
         print("standstill none found: one alpha throughout")

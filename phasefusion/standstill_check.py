@@ -138,9 +138,13 @@ def check_standstill_ratio(model: StateModel, inputs, axes=(0, 1)) -> Standstill
         return None
     start = model.standstill_rw_ratio[axes[0]]
 
-    def q_of(ratio):
-        v, var, z = standstill_velocity(_with_ratio(model, axes, ratio), inputs, windows, axes)
-        return float(np.sum(v**2) / np.sum(var)) if v.size else 1.0, z
+    tried = {}
+
+    def q_of(ratio):  # one RTS pass per ratio tried
+        if ratio not in tried:
+            v, var, z = standstill_velocity(_with_ratio(model, axes, ratio), inputs, windows, axes)
+            tried[ratio] = (float(np.sum(v**2) / np.sum(var)) if v.size else 1.0, z)
+        return tried[ratio]
 
     start_q, z = q_of(start)
     n_eff = effective_samples(z)

@@ -319,17 +319,9 @@ def identify_run(run, pre: Preprocessed, problem: EstimationProblem | None = Non
         fitted = profile.chosen**2 * np.exp(-tuning.lf_rate_per_s * lags)
         tuning = dataclasses.replace(tuning, lf_sigma_mps2=profile.chosen, lf_likelihood=profile,
                                      autocorrelation=(lags, r, fitted))
-    if inputs.standstill.any():  # the standstill's ratio with the structure functions' α, then α_U
-        still = standstill_ratio_by_likelihood(tuning.apply(run.model), inputs)
-        tuning = dataclasses.replace(tuning, standstill_rw_ratio=(still.chosen,) * 3, standstill_likelihood=still)
-    profile = alpha_up_by_likelihood(tuning.apply(run.model), inputs)
-    chosen = with_driving_alpha_up(tuning.apply(run.model), inputs, profile.chosen)
-    tuning = dataclasses.replace(tuning, alpha_m2ps5=chosen.accel_rw_psd_m2ps5, alpha_up_likelihood=profile,
-                                 standstill_rw_ratio=chosen.standstill_rw_ratio)
-    if inputs.standstill.any():  # and the vertical's own: the horizontal's carries what the accelerometers miss
-        up = standstill_ratio_by_likelihood(tuning.apply(run.model), inputs, axes=(2,))
-        tuning = dataclasses.replace(tuning, standstill_rw_ratio=(*tuning.standstill_rw_ratio[:2], up.chosen),
-                                     standstill_up_likelihood=up)
+    tuning = _alpha_up(_standstill_ratio(tuning, run, inputs), run, inputs)  # the standstill's with the structure α first
+    tuning = _standstill_up_ratio(tuning, run, inputs)  # the horizontal's carries what the accelerometers miss
+    if inputs.standstill.any():
         # and a_lf's: the restoration errs less where nothing moves (θ, grade and manoeuvres have no effect)
         lf_still = standstill_lf_ratio_by_likelihood(tuning.apply(run.model), inputs)
         tuning = dataclasses.replace(tuning, standstill_lf_ratio=lf_still.chosen, standstill_lf_likelihood=lf_still)
@@ -350,6 +342,31 @@ def identify_run(run, pre: Preprocessed, problem: EstimationProblem | None = Non
     return _checked(tuning, run, inputs)
 
 
+def _standstill_ratio(tuning: Tuning, run, inputs) -> Tuning:
+    """The standstill's ratio on all axes by the likelihood, where the run stands."""
+    if not inputs.standstill.any():
+        return tuning
+    still = standstill_ratio_by_likelihood(tuning.apply(run.model), inputs)
+    return dataclasses.replace(tuning, standstill_rw_ratio=(still.chosen,) * 3, standstill_likelihood=still)
+
+
+def _alpha_up(tuning: Tuning, run, inputs) -> Tuning:
+    """α_U by the likelihood, the standstill's α_U held (``with_driving_alpha_up``)."""
+    profile = alpha_up_by_likelihood(tuning.apply(run.model), inputs)
+    chosen = with_driving_alpha_up(tuning.apply(run.model), inputs, profile.chosen)
+    return dataclasses.replace(tuning, alpha_m2ps5=chosen.accel_rw_psd_m2ps5, alpha_up_likelihood=profile,
+                               standstill_rw_ratio=chosen.standstill_rw_ratio)
+
+
+def _standstill_up_ratio(tuning: Tuning, run, inputs) -> Tuning:
+    """The vertical's standstill ratio alone by the likelihood, where the run stands."""
+    if not inputs.standstill.any():
+        return tuning
+    up = standstill_ratio_by_likelihood(tuning.apply(run.model), inputs, axes=(2,))
+    return dataclasses.replace(tuning, standstill_rw_ratio=(*tuning.standstill_rw_ratio[:2], up.chosen),
+                               standstill_up_likelihood=up)
+
+
 def _checked(tuning: Tuning, run, inputs) -> Tuning:
     """Last: the standstill's α against its own smoothed velocity, where the run stands."""
     if not inputs.standstill.any():
@@ -362,23 +379,12 @@ def _identify_gnss_only_run(run, pre: Preprocessed, inputs) -> Tuning:
     """``identify_gnss_only``, then by the likelihood the standstill's ratio, the horizontal α and α_U
     (nothing but the random walk sets how far v and r move between epochs on any axis), and the
     vertical's standstill ratio; then the check."""
-    tuning = identify_gnss_only(pre, run.model)
-    if inputs.standstill.any():
-        still = standstill_ratio_by_likelihood(tuning.apply(run.model), inputs)
-        tuning = dataclasses.replace(tuning, standstill_rw_ratio=(still.chosen,) * 3, standstill_likelihood=still)
+    tuning = _standstill_ratio(identify_gnss_only(pre, run.model), run, inputs)
     horizontal = alpha_horizontal_by_likelihood(tuning.apply(run.model), inputs)
     chosen = with_driving_alpha_horizontal(tuning.apply(run.model), inputs, horizontal.chosen)
     tuning = dataclasses.replace(tuning, alpha_m2ps5=chosen.accel_rw_psd_m2ps5, alpha_horizontal_likelihood=horizontal,
                                  standstill_rw_ratio=chosen.standstill_rw_ratio)
-    profile = alpha_up_by_likelihood(tuning.apply(run.model), inputs)
-    chosen = with_driving_alpha_up(tuning.apply(run.model), inputs, profile.chosen)
-    tuning = dataclasses.replace(tuning, alpha_m2ps5=chosen.accel_rw_psd_m2ps5, alpha_up_likelihood=profile,
-                                 standstill_rw_ratio=chosen.standstill_rw_ratio)
-    if inputs.standstill.any():
-        up = standstill_ratio_by_likelihood(tuning.apply(run.model), inputs, axes=(2,))
-        tuning = dataclasses.replace(tuning, standstill_rw_ratio=(*tuning.standstill_rw_ratio[:2], up.chosen),
-                                     standstill_up_likelihood=up)
-    return _checked(tuning, run, inputs)
+    return _checked(_standstill_up_ratio(_alpha_up(tuning, run, inputs), run, inputs), run, inputs)
 
 
 def identify(pre: Preprocessed, accel_t_rel_s, ax_mps2, ay_mps2, theta_rad, grade_coupling_per_s=None,

@@ -53,3 +53,13 @@ def realistic_preprocessed(tmp_path_factory):
     _, meta, folder = simulated(tmp_path_factory, "realistic", 2)
     run = load_run(folder / "run.toml")
     return run, preprocess(run), meta, truth_table(folder)
+
+
+def baselines_problem(t, baseline, interval_s):
+    """An EstimationProblem of GNSS epochs with fixed baselines (g, 3) and no measurement rows: what
+    the standstill and turning regimes read (``EstimationProblem.standstill``, ``turning``)."""
+    from phasefusion.problem import EstimationProblem, GnssEpoch
+
+    epochs = tuple(GnssEpoch(float(tk), np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0), b, np.full(3, np.nan))
+                   for tk, b in zip(t, baseline))
+    return EstimationProblem(0.0, None, None, None, epochs, interval_s)

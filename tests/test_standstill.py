@@ -8,11 +8,12 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from phasefusion.problem import EstimationProblem, GnssEpoch
 from phasefusion.schedule import Regime, process_schedule
 from phasefusion.model import StateModel
 from phasefusion.standstill import STANDSTILL_MARGIN_S, standstill_epochs
 from phasefusion.tuning import MIN_DRIVING_S, driving_acceleration, gnss_acceleration
+
+from .simruns import baselines_problem
 
 RATE_HZ = 20.0
 NOISE_M = 0.003  # white noise of an epoch-wise fixed baseline, per axis
@@ -60,9 +61,7 @@ def test_vertical_motion_alone_is_not_a_standstill():
 
 
 def _inputs(t, baseline):
-    epochs = tuple(GnssEpoch(float(tk), np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0), b, np.full(3, np.nan))
-                   for tk, b in zip(t, baseline))
-    return EstimationProblem(0.0, None, None, None, epochs, 1.0 / RATE_HZ)
+    return baselines_problem(t, baseline, 1.0 / RATE_HZ)
 
 
 def test_only_intervals_between_two_standing_epochs_take_the_standstill_alpha():

@@ -9,10 +9,11 @@ from phasefusion.kalman_baseline.fast_rts import rts_smooth_fast
 from phasefusion.kalman_baseline.filter import forward_filter
 from phasefusion.kalman_baseline.rts import rts_smooth
 from phasefusion.model import StateModel
-from phasefusion.problem import EstimationProblem, GnssEpoch
 from phasefusion.rules import MANOEUVRE_ACCELERATION_MPS2
 from phasefusion.schedule import Regime, process_schedule
 from phasefusion.standstill import TURNING_MARGIN_S, turning_epochs
+
+from .simruns import baselines_problem
 
 RATE_HZ = 20.0
 NOISE_M = 0.003  # white noise of an epoch-wise fixed baseline, per axis
@@ -38,9 +39,7 @@ def _drive(seed=5, radius_m=RADIUS_M):
 
 
 def _inputs(t, baseline):
-    epochs = tuple(GnssEpoch(float(tk), np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0), b, np.full(3, np.nan))
-                   for tk, b in zip(t, baseline))
-    return EstimationProblem(0.0, None, None, None, epochs, 1.0 / RATE_HZ)
+    return baselines_problem(t, baseline, 1.0 / RATE_HZ)
 
 
 def test_a_turn_reaches_a_second_beyond_its_lateral_acceleration():

@@ -106,6 +106,16 @@ class SimulationOptions:
 PHYSICS = ("multipath", "atmosphere", "tilt", "lever-arm", "sensor-errors")
 
 
+def effects_from_list(text: str | None) -> tuple:
+    """A comma-separated list of ``PHYSICS`` names (``--without``) as a tuple; an unknown one is
+    refused by name."""
+    effects = tuple(e.strip() for e in (text or "").split(",") if e.strip())
+    unknown = [e for e in effects if e not in PHYSICS]
+    if unknown:
+        raise PhasefusionError(None, f"--without {', '.join(unknown)}: choose from {', '.join(PHYSICS)}")
+    return effects
+
+
 def without_physics(plan, effects) -> None:
     """Switch the named ``PHYSICS`` off in a drawn plan, in place; a plan without vehicle physics
     has no tilt, lever arm or sensor errors to switch off."""
