@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from phasefusion.measurements import MIN_SIN_ELEVATION, VU, accelerometer_r, phase_variance_scale
+from phasefusion.measurements import MIN_SIN_ELEVATION, VU, accelerometer_r, phase_row_noise
 from phasefusion.model import ACC, ACC_LF, CLOCK, COV_VE_VN, N_MARGINAL, N_STATES, POS, VEL, StateModel
 
 from phasefusion.problem import EstimationProblem
@@ -128,12 +128,12 @@ def _accel_update(x, P, z, R, c):
 
 
 @njit(cache=True)
-def _sd_update(x, P, sat_ref, sat_rov, z, a2, b2, scale):
+def _sd_update(x, P, sat_ref, sat_rov, z, a2, b2, scale, extra):
     """Single-difference update (eq. 4, τ in the state) in Joseph form; returns the NIS and log det(2πS).
 
-    ``measurements.single_difference``: h = |s_rov - r| - |s_ref| + τ, H = [-u, 0, …, 1], R diagonal
-    with the elevation weighting σ² = a² + b²/sin²(el) at each receiver times each row's ``scale``
-    (L2's ratio²).
+    ``measurements.single_difference``: h = |s_rov - r| - |s_ref| + τ, H = [-u, 0, …, 1], R diagonal:
+    each row's ``scale`` times the elevation weighting σ² = a² + b²/sin²(el) at each receiver, plus
+    its ``extra`` (``measurements.phase_row_noise``).
     """
     m = z.shape[0]
     HP = np.empty((m, _N))
@@ -149,7 +149,7 @@ def _sd_update(x, P, sat_ref, sat_rov, z, a2, b2, scale):
         sin_rov = max(np.sin(np.arctan2(lu, np.sqrt(le * le + ln * ln))), MIN_SIN_ELEVATION)
         sin_ref = max(np.sin(np.arctan2(sat_ref[i, 2], np.sqrt(sat_ref[i, 0] ** 2 + sat_ref[i, 1] ** 2))),
                       MIN_SIN_ELEVATION)
-        var[i] = scale[i] * (2.0 * a2 + b2 / (sin_rov * sin_rov) + b2 / (sin_ref * sin_ref))
+        var[i] = scale[i] * (2.0 * a2 + b2 / (sin_rov * sin_rov) + b2 / (sin_ref * sin_ref)) + extra[i]
         for j in range(_N):
             HP[i, j] = -u[i, 0] * P[_R0, j] - u[i, 1] * P[_R0 + 1, j] - u[i, 2] * P[_R0 + 2, j] + P[_TAU, j]
     S = np.empty((m, m))
@@ -344,8 +344,9 @@ def _forward(model: StateModel, inputs: EstimationProblem, differences: str, cov
         epoch = inputs.gnss[j]
         _propagate(x, P, max(gnss_t[j] - t_prev, 0.0), *params)  # x⁻, P⁻ at the epoch, eq. (18)
         if differences == "single":
-            scale = np.ones(epoch.z_m.size) if epoch.freq is None else phase_variance_scale(model, epoch.freq)
-            s, logdet = _sd_update(x, P, epoch.sat_ref_enu_m, epoch.sat_rov_enu_m, epoch.z_m, *weights, scale)
+            freq = np.ones(epoch.z_m.size, np.int64) if epoch.freq is None else epoch.freq
+            scale, extra = phase_row_noise(model, freq, epoch.correlated_m2)
+            s, logdet = _sd_update(x, P, epoch.sat_ref_enu_m, epoch.sat_rov_enu_m, epoch.z_m, *weights, scale, extra)
             rows = epoch.z_m.size
         else:
             H, z_lin, R = gnss_linearization(model, x, epoch, differences)

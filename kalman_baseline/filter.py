@@ -95,10 +95,12 @@ def _update(x, P, H, y, R):
 def gnss_linearization(model: StateModel, x: np.ndarray, epoch, differences: str = "single"):
     """H, z_lin = z - h(x̄) + H x̄ and R of one GNSS epoch at the linearisation point x̄ = x."""
     if differences == "single":
-        lin = single_difference(model, x, epoch.sat_ref_enu_m, epoch.sat_rov_enu_m, freq=epoch.freq)
+        lin = single_difference(model, x, epoch.sat_ref_enu_m, epoch.sat_rov_enu_m, freq=epoch.freq,
+                                correlated_m2=epoch.correlated_m2)
         z = epoch.z_m
     else:
-        lin = double_difference(model, x, epoch.sat_ref_enu_m, epoch.sat_rov_enu_m, freq=epoch.freq)
+        lin = double_difference(model, x, epoch.sat_ref_enu_m, epoch.sat_rov_enu_m, freq=epoch.freq,
+                                correlated_m2=epoch.correlated_m2)
         z = lin.D @ epoch.z_m
     return lin.H, z - lin.prediction + lin.H @ x, lin.R
 

@@ -213,7 +213,7 @@ def _cmd_tune(args) -> int:
                f"GNSS-only acceleration while driving for alpha\n({by_likelihood} then by the filter's likelihood), "
                f"{lf_how}, "
                f"fixed phase residuals for phase_sigma_m, "
-               f"phase_sigma_elev_m and phase_sigma_l2_ratio"
+               f"phase_sigma_elev_m and phase_sigma_l2_ratio (and phase_weight_level)"
                + ("" if tuning.gnss_only else ",\nthe accelerometers' structure function at lag 0 for accel_sigma_mps2"))
     path = write_model_file(model, args.out, comment=comment, accelerometer=accelerometer_mode(run))
     a = tuning.alpha_m2ps5
@@ -274,6 +274,9 @@ def _print_phase_and_plots(tuning, args) -> None:
 
     print(f"phase      {1e3 * tuning.phase_sigma_m[0]:.2f} mm + {1e3 * tuning.phase_sigma_m[1]:.2f} mm/sin(el) "
           f"per receiver on L1, {tuning.phase_sigma_m[2]:.2f} times that on L2 (from the fixed residuals)")
+    if tuning.phase_weight_level > 0:
+        print(f"weights    each phase row by its white plus its correlated (multipath) variance, at level "
+              f"{tuning.phase_weight_level:.3g} (phase_weight_level: the median row keeps its white variance)")
     if args.plots:
         for plot in write_plots(tuning, args.plots):
             print(f"plot       {plot}")

@@ -129,6 +129,26 @@ def phase_variance_scale(model: StateModel, freq) -> np.ndarray:
     return np.where(np.asarray(freq) == 2, model.phase_sigma_l2_ratio**2, 1.0)
 
 
+def phase_row_noise(model: StateModel, freq, correlated_m2=None) -> tuple[np.ndarray, np.ndarray]:
+    """(scale (m,), extra (m,) m²) of each single-difference phase row: R = scale · W + extra.
+
+    W = σ²(el_ref) + σ²(el_rov) is the row's white L1 variance (``undifferenced_variance_m2``).
+    With ``model.phase_weight_level`` κ = 0 (the paper's model): scale = ρ_f², extra = 0. With κ > 0:
+    scale = κ ρ_f², extra = κ σ²_c, the row's whole error at the level κ (``StateModel``).
+
+    Args:
+        freq: (m,) each row's frequency (1 or 2), or None for L1.
+        correlated_m2: (m,) each row's σ²_c, m² (``GnssEpoch.correlated_m2``), or None: none found.
+    """
+    m = np.size(freq) if freq is not None else np.size(correlated_m2) if correlated_m2 is not None else 0
+    scale = np.ones(m) if freq is None else phase_variance_scale(model, freq).astype(float)
+    kappa = model.phase_weight_level
+    if kappa <= 0.0:
+        return scale, np.zeros(scale.size)
+    extra = np.zeros(scale.size) if correlated_m2 is None else kappa * np.asarray(correlated_m2, float)
+    return kappa * scale, extra
+
+
 def _ranges(x, sat_ref_enu_m, sat_rov_enu_m):
     r = x[POS]
     sat_ref = np.atleast_2d(np.asarray(sat_ref_enu_m, float))
@@ -140,7 +160,8 @@ def _ranges(x, sat_ref_enu_m, sat_rov_enu_m):
 
 
 def single_difference(
-    model: StateModel, x: np.ndarray, sat_ref_enu_m, sat_rov_enu_m, kind: str = "phase", freq=None
+    model: StateModel, x: np.ndarray, sat_ref_enu_m, sat_rov_enu_m, kind: str = "phase", freq=None,
+    correlated_m2=None,
 ) -> Linearization:
     """Between-receiver single differences, eq. (4) after N and Δl are removed.
 
@@ -152,8 +173,10 @@ def single_difference(
         sat_ref_enu_m, sat_rov_enu_m: (m, 3) satellite positions for each receiver, ENU metres.
         kind: "phase" or "code" selects the noise.
         freq: (m,) each row's frequency (1, 2), or None for L1 (``undifferenced_variance_m2``).
+        correlated_m2: (m,) each phase row's time-correlated σ²_c, or None (``phase_row_noise``).
     Returns:
-        Linearization with R diagonal: σ²_ref(el_ref) + σ²_rov(el_rov) per satellite.
+        Linearization with R diagonal: σ²_ref(el_ref) + σ²_rov(el_rov) per satellite, for phase
+        weighted by ``phase_row_noise``.
     """
     sat_ref, los_rov, range_ref, range_rov = _ranges(x, sat_ref_enu_m, sat_rov_enu_m)
     m = sat_ref.shape[0]
@@ -163,9 +186,10 @@ def single_difference(
     H[:, CLOCK] = 1.0
     el_ref, _ = elevation_azimuth_rad(sat_ref)
     el_rov, _ = elevation_azimuth_rad(los_rov)
-    variance = undifferenced_variance_m2(model, el_ref, kind, freq) + undifferenced_variance_m2(
-        model, el_rov, kind, freq
-    )
+    variance = undifferenced_variance_m2(model, el_ref, kind) + undifferenced_variance_m2(model, el_rov, kind)
+    if kind == "phase":
+        scale, extra = phase_row_noise(model, np.ones(m, int) if freq is None else freq, correlated_m2)
+        variance = scale * variance + extra
     return Linearization(prediction, H, np.diag(variance))
 
 
@@ -192,6 +216,7 @@ def double_difference(
     kind: str = "phase",
     reference: int | None = None,
     freq=None,
+    correlated_m2=None,
 ) -> DoubleDifference:
     """Double differences against a reference satellite: τ cancels, the noise is correlated.
 
@@ -199,9 +224,9 @@ def double_difference(
 
     Args:
         reference: index of the reference satellite; by default the highest elevation one.
-        freq: (m,) each row's frequency, as for ``single_difference``.
+        freq, correlated_m2: (m,) each row's frequency and σ²_c, as for ``single_difference``.
     """
-    sd = single_difference(model, x, sat_ref_enu_m, sat_rov_enu_m, kind, freq)
+    sd = single_difference(model, x, sat_ref_enu_m, sat_rov_enu_m, kind, freq, correlated_m2)
     m = sd.prediction.shape[0]
     if m < 2:
         raise ValueError("a double difference needs at least two satellites")

@@ -34,7 +34,8 @@ AXIS_FIELDS = ("accel_rw_psd_m2ps5", "standstill_rw_ratio")  # parameters given 
 # at their defaults has not been identified on any run (``StateModel.untuned``)
 TUNED_FIELDS = ("accel_rw_psd_m2ps5", "standstill_rw_ratio", "standstill_lf_ratio", "turning_lf_ratio",
                 "lf_rate_per_s", "lf_sigma_mps2",
-                "accel_sigma_mps2", "phase_sigma_m", "phase_sigma_elev_m", "phase_sigma_l2_ratio")
+                "accel_sigma_mps2", "phase_sigma_m", "phase_sigma_elev_m", "phase_sigma_l2_ratio",
+                "phase_weight_level")
 
 STATE_NAMES = (
     "r_e", "r_n", "r_u", "v_e", "v_n", "v_u", "a_e", "a_n", "a_u", "a_lf_e", "a_lf_n", "tau",
@@ -75,6 +76,12 @@ class StateModel:
             σ²(el) = a² + b²/sin²(el) with a, b these two (RTKLIB's elevation weighting).
         phase_sigma_l2_ratio: L2's phase σ over L1's at the same elevation (a and b alike): a
             receiver tracks L2 several dB below L1 (semi-codeless P2): 2.5 times the σ on the simulator's drives.
+        phase_weight_level: κ. 0 (the default, the paper's): a phase row's R is its white σ² alone.
+            Positive: R = κ (σ²_white + σ²_c), σ²_c the row's time-correlated error (multipath) that
+            the preprocessing found (``gnss.correlated``): the rows' relative weights are those of
+            their whole error, which sets the position's slow error, at a level that keeps the
+            median row's R at its white σ², which sets how GNSS and accelerometer share the fast
+            part (``phasefusion.measurements.phase_row_noise``; tune sets it).
         code_sigma_m, code_sigma_elev_m: the same for code (pseudorange).
         elevation_mask_deg: satellites below it are not used.
     Prior of the first state (both estimators start from the same one):
@@ -93,6 +100,7 @@ class StateModel:
     phase_sigma_m: float = 0.003
     phase_sigma_elev_m: float = 0.003
     phase_sigma_l2_ratio: float = 1.0
+    phase_weight_level: float = 0.0
     code_sigma_m: float = 0.3
     code_sigma_elev_m: float = 0.3
     elevation_mask_deg: float = 10.0

@@ -45,7 +45,9 @@ class GnssEpoch:
         t_rel_s: the rover's true time; sat_ref_enu_m, sat_rov_enu_m: (m, 3); z_m: (m,) corrected
         phase differences; fixed_baseline_enu_m: (3,) the preprocessing's epoch-wise baseline;
         velocity_enu_mps: (3,) its epoch-wise velocity (NaN where not known); freq: (m,) each
-        row's frequency, 1 or 2 (None: all L1), for its noise (``measurements.phase_variance_scale``).
+        row's frequency, 1 or 2 (None: all L1), for its noise (``measurements.phase_variance_scale``);
+        correlated_m2: (m,) each row's time-correlated σ²_c, m² (``gnss.correlated``; None: none
+        found), which weights it where the model asks (``measurements.phase_row_noise``).
     """
 
     t_rel_s: float
@@ -55,6 +57,7 @@ class GnssEpoch:
     fixed_baseline_enu_m: np.ndarray
     velocity_enu_mps: np.ndarray
     freq: np.ndarray | None = None
+    correlated_m2: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -241,11 +244,13 @@ def estimation_problem(run: Run, pre: Preprocessed, min_speed_mps: float = MIN_S
     sat_rov = fixed[["sat_rov_e_m", "sat_rov_n_m", "sat_rov_u_m"]].to_numpy(float)
     z = fixed.phase_m.to_numpy(float)
     freq = fixed.freq.to_numpy(np.int64)
+    correlated = fixed.correlated_sd_m.to_numpy(float) ** 2 if "correlated_sd_m" in fixed else None
     starts = np.flatnonzero(np.r_[True, np.diff(epoch) != 0])
     stops = np.r_[starts[1:], epoch.size]
     pairs = np.unique(np.column_stack([epoch, fixed.prn.to_numpy()]), axis=0)
     satellites = np.bincount(pairs[:, 0], minlength=len(epochs)) if pairs.size else np.zeros(len(epochs), int)
-    gnss = [GnssEpoch(float(t_epoch[k]), sat_ref[a:b], sat_rov[a:b], z[a:b], baseline[k], velocity[k], freq[a:b])
+    gnss = [GnssEpoch(float(t_epoch[k]), sat_ref[a:b], sat_rov[a:b], z[a:b], baseline[k], velocity[k], freq[a:b],
+                      None if correlated is None else correlated[a:b])
             for a, b, k in zip(starts, stops, epoch[starts]) if satellites[k] >= 4]
     if not gnss:
         raise PhasefusionError(run.path, "no GNSS epoch with fixed ambiguities: nothing to anchor the filter")

@@ -34,7 +34,7 @@ from .likelihood import (Profile, alpha_horizontal_by_likelihood, alpha_up_by_li
                          driving_lf_sigma_by_likelihood, lf_sigma_by_likelihood, standstill_lf_ratio_by_likelihood,
                          standstill_ratio_by_likelihood, turning_lf_ratio_by_likelihood, with_cruising_lf_sigma,
                          with_driving_alpha_up, with_driving_lf_sigma)
-from .measurements import rotate_accelerometer
+from .measurements import MIN_SIN_ELEVATION, rotate_accelerometer
 from .model import StateModel
 from .problem import EstimationProblem, estimation_problem
 from .rules import gap_threshold_s, regular_stretches
@@ -63,6 +63,8 @@ class Tuning:
         autocorrelation: (lags_s, R̂, fitted exponential) of GNSS-only minus accelerometer.
         phase_sigma_m: (a, b, ρ) of σ² = ρ_f² (a² + b²/sin²(el)) per receiver, ρ_f = 1 on L1 and
             ρ on L2 (``phase_noise``); accel_sigma_mps2: the accelerometers' white noise.
+        phase_weight_level: κ of the phase rows' weighting by their whole error (``StateModel``,
+            ``phase_weight_level``); 0 where the preprocessing found no correlated error.
         lf_detected: False where R̂ could not see a_lf (``gauss_markov_parameters``' detection limit);
         lf_likelihood: then the search that chose σ_lf below that limit (its start;
             ``likelihood.lf_sigma_by_likelihood``); None where R̂'s fit gave σ_lf.
@@ -110,6 +112,7 @@ class Tuning:
     standing_share: float = 0.0
     gnss_only: bool = False
     alpha_horizontal_likelihood: Profile | None = None
+    phase_weight_level: float = 0.0
 
     def apply(self, model: StateModel) -> StateModel:
         return model.replace(accel_rw_psd_m2ps5=tuple(self.alpha_m2ps5), lf_rate_per_s=self.lf_rate_per_s,
@@ -117,13 +120,15 @@ class Tuning:
                              phase_sigma_elev_m=self.phase_sigma_m[1], phase_sigma_l2_ratio=self.phase_sigma_m[2],
                              accel_sigma_mps2=self.accel_sigma_mps2,
                              standstill_rw_ratio=tuple(self.standstill_rw_ratio),
-                             standstill_lf_ratio=self.standstill_lf_ratio, turning_lf_ratio=self.turning_lf_ratio)
+                             standstill_lf_ratio=self.standstill_lf_ratio, turning_lf_ratio=self.turning_lf_ratio,
+                             phase_weight_level=self.phase_weight_level)
 
     def parameters(self) -> dict:
         """The identified numbers (what ``apply`` sets, and whether a_lf was seen), JSON-able."""
         return {"alpha_m2ps5": list(self.alpha_m2ps5), "lf_rate_per_s": self.lf_rate_per_s,
                 "lf_sigma_mps2": self.lf_sigma_mps2, "lf_detected": self.lf_detected,
-                "phase_sigma_m": list(self.phase_sigma_m), "accel_sigma_mps2": self.accel_sigma_mps2,
+                "phase_sigma_m": list(self.phase_sigma_m), "phase_weight_level": self.phase_weight_level,
+                "accel_sigma_mps2": self.accel_sigma_mps2,
                 "standstill_rw_ratio": list(self.standstill_rw_ratio), "standing_share": self.standing_share,
                 "standstill_lf_ratio": self.standstill_lf_ratio, "turning_lf_ratio": self.turning_lf_ratio,
                 "standstill_checks": [{"axes": list(c.axes), "start_q": c.start_q, "q": c.q, "n_eff": c.n_eff,
@@ -270,6 +275,26 @@ def phase_noise(pre: Preprocessed) -> tuple[float, float, float]:
             ratio2 = float(np.mean(r2[l2] / shape[l2]) / np.mean(r2[~l2] / shape[~l2]))
         var = shape * np.where(l2, ratio2, 1.0)
     return float(np.sqrt(c0 / 2.0)), float(np.sqrt(c1 / 2.0)), float(np.sqrt(ratio2))
+
+
+def phase_weight_level(pre: Preprocessed, a: float, b: float, ratio: float) -> float:
+    """κ = 1 / median over the fixed rows of (σ²_w + σ²_c) / σ²_w: the level at which the median row's
+    R = κ (σ²_w + σ²_c) is its white σ²_w (``StateModel.phase_weight_level``), σ²_w the single
+    difference's white variance 2 ρ_f² (a² + b²/sin² el) and σ²_c its correlated part
+    (``correlated_sd_m``). Why: the rows' slow errors, not their white noise, set the position's
+    slow error, so they weigh the rows against each other; the level stays the white noise's, so
+    the fast part is shared with the accelerometer as before. 0 where no row has a correlated part.
+    """
+    m = pre.measurements
+    if "correlated_sd_m" not in m:
+        return 0.0
+    rows = m[(m.fixed & pre.epochs.fixed.to_numpy()[m.epoch.to_numpy()]).to_numpy()]
+    correlated = rows.correlated_sd_m.to_numpy() ** 2
+    if not np.any(correlated > 0.0):
+        return 0.0
+    sin2 = np.maximum(np.sin(rows.elevation_rad.to_numpy()), MIN_SIN_ELEVATION) ** 2
+    white = 2.0 * (a**2 + b**2 / sin2) * np.where(rows.freq.to_numpy() == 2, ratio**2, 1.0)
+    return float(1.0 / np.median(1.0 + correlated / np.maximum(white, 1e-12)))
 
 
 def savgol_on_grid(t_s: np.ndarray, x: np.ndarray, window_s: float, deriv: int):
@@ -446,8 +471,9 @@ def identify(pre: Preprocessed, accel_t_rel_s, ax_mps2, ay_mps2, theta_rad, grad
         structure[f"{name} accelerometer"] = (tau, q, None)
     fitted = var * np.exp(-B * lags)
     accel_sigma = float(np.sqrt(np.mean([accelerometer_noise(a) ** 2 for a in (a_e, a_n)])))
-    return Tuning(alpha, B, sigma_lf, structure, (lags, r, fitted),
-                  phase_noise(pre), accel_sigma, lf_detected=detected, standing_share=standing_share)
+    noise = phase_noise(pre)
+    return Tuning(alpha, B, sigma_lf, structure, (lags, r, fitted), noise, accel_sigma, lf_detected=detected,
+                  standing_share=standing_share, phase_weight_level=phase_weight_level(pre, *noise))
 
 
 MIN_ALPHA_M2PS5 = 1e-6  # a structure function flat to its noise (a still antenna) gives α at this floor
@@ -511,9 +537,10 @@ def identify_gnss_only(pre: Preprocessed, model: StateModel) -> Tuning:
         alpha, structure = random_walk_alpha(driving, dt_g, 0.0)
     except PhasefusionError:  # epochs too far apart for eq. (14)'s lags: the likelihood starts from the model's
         alpha, structure = model.accel_rw_psd_m2ps5, {}
+    noise = phase_noise(pre)
     return Tuning(alpha, model.lf_rate_per_s, model.lf_sigma_mps2, structure, (np.zeros(0), np.zeros(0), np.zeros(0)),
-                  phase_noise(pre), model.accel_sigma_mps2, lf_detected=False, standing_share=standing_share,
-                  gnss_only=True)
+                  noise, model.accel_sigma_mps2, lf_detected=False, standing_share=standing_share,
+                  gnss_only=True, phase_weight_level=phase_weight_level(pre, *noise))
 
 
 def driving_acceleration(pre: Preprocessed, t_g, a_g, dt_g) -> tuple[np.ndarray, float]:

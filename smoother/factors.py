@@ -36,6 +36,7 @@ class PhaseMeasurement:
         z_m: (m,) corrected single differences (ambiguities, Δl and satellite clocks removed).
         reference: index of the double differences' reference satellite (None: highest).
         freq: (m,) each row's frequency, 1 or 2, for its noise (None: all L1).
+        correlated_m2: (m,) each row's time-correlated σ²_c (``GnssEpoch.correlated_m2``), or None.
     """
 
     sat_ref_enu_m: np.ndarray
@@ -43,6 +44,7 @@ class PhaseMeasurement:
     z_m: np.ndarray
     reference: int | None = None
     freq: np.ndarray | None = None
+    correlated_m2: np.ndarray | None = None
 
 
 def _dd_error(model: StateModel, measurement: PhaseMeasurement, this: gtsam.CustomFactor, values: gtsam.Values,
@@ -77,7 +79,7 @@ def double_difference_factor(key: int, model: StateModel, measurement: PhaseMeas
         reference = double_difference(model, x_lin, measurement.sat_ref_enu_m, measurement.sat_rov_enu_m).reference
         measurement = dataclasses.replace(measurement, reference=reference)
     R = double_difference(model, x_lin, measurement.sat_ref_enu_m, measurement.sat_rov_enu_m, reference=reference,
-                          freq=measurement.freq).R
+                          freq=measurement.freq, correlated_m2=measurement.correlated_m2).R
     noise = _noise(gtsam.noiseModel.Gaussian.Covariance(R), robust_k)
     return gtsam.CustomFactor(noise, [key], partial(_dd_error, model, measurement))
 
@@ -85,7 +87,8 @@ def double_difference_factor(key: int, model: StateModel, measurement: PhaseMeas
 def single_difference_factor(key: int, model: StateModel, measurement: PhaseMeasurement,
                              x_lin: np.ndarray, robust_k: float | None = None) -> gtsam.CustomFactor:
     """The epoch's single differences (τ kept in the state) as one factor with diagonal R."""
-    R = single_difference(model, x_lin, measurement.sat_ref_enu_m, measurement.sat_rov_enu_m, freq=measurement.freq).R
+    R = single_difference(model, x_lin, measurement.sat_ref_enu_m, measurement.sat_rov_enu_m, freq=measurement.freq,
+                          correlated_m2=measurement.correlated_m2).R
     noise = _noise(gtsam.noiseModel.Diagonal.Variances(np.diag(R)), robust_k)
     return gtsam.CustomFactor(noise, [key], partial(_sd_error, model, measurement))
 

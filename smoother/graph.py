@@ -102,7 +102,8 @@ def build_event_graph(model: StateModel, inputs: EstimationProblem, initial_stat
             n_out += 1
         else:
             epoch = inputs.gnss[index]
-            measurement = PhaseMeasurement(epoch.sat_ref_enu_m, epoch.sat_rov_enu_m, epoch.z_m, freq=epoch.freq)
+            measurement = PhaseMeasurement(epoch.sat_ref_enu_m, epoch.sat_rov_enu_m, epoch.z_m, freq=epoch.freq,
+                                           correlated_m2=epoch.correlated_m2)
             make = single_difference_factor if differences == "single" else double_difference_factor
             graph.add(make(X(k), model, measurement, np.asarray(x_init, float), robust_k))
             if gnss_only:

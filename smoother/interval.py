@@ -129,7 +129,8 @@ def build_interval_graph(model: StateModel, inputs: EstimationProblem, anchor_in
             graph.add(_container(_accel(model, A(j), inputs, int(layout.anchor_sample[j])), [A(j)]))
         epoch = gnss_of.get(float(t))
         if epoch is not None:
-            phases = PhaseMeasurement(epoch.sat_ref_enu_m, epoch.sat_rov_enu_m, epoch.z_m, freq=epoch.freq)
+            phases = PhaseMeasurement(epoch.sat_ref_enu_m, epoch.sat_rov_enu_m, epoch.z_m, freq=epoch.freq,
+                                      correlated_m2=epoch.correlated_m2)
             graph.add(make(A(j), model, phases, x_init[j]))
         if j == 0:
             continue

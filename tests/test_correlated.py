@@ -7,7 +7,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from phasefusion.tuning import WHITE_FLOOR, phase_noise
+from phasefusion.tuning import WHITE_FLOOR, phase_noise, phase_weight_level
 
 AVERAGE_EPOCHS = 200  # 10 s at 20 Hz: white noise averages away, multipath (12-43 s moving) does not
 # The consider σ against the RMS of 10 s means of the epoch-wise baseline's error, pooled over e, n, u:
@@ -16,6 +16,9 @@ AVERAGE_EPOCHS = 200  # 10 s at 20 Hz: white noise averages away, multipath (12-
 CONSIDER_RATIO = (0.7, 2.5)
 MAX_WHITE_SHARE = 0.6  # of the residuals' variance at 30°, white: multipath dominates (seed 2: 0.38)
 MAX_WHITE_CONSIDER_M = 5e-4  # without multipath only the atmosphere fits' and thermal noise's residue
+# the filter's horizontal RMS weighing rows by their whole error over weighing them by their white
+# noise, on realistic seed 2 (measured 4.42 / 6.70 mm = 0.66 with the untuned process model)
+MAX_WHOLE_ERROR_RMS_RATIO = 0.8
 
 
 def _ten_second_error_rms_m(run, pre) -> float:
@@ -69,3 +72,34 @@ def test_every_measurement_row_carries_its_correlated_sd(realistic_preprocessed)
     assert np.all(np.isfinite(m.correlated_sd_m)) and np.all(m.correlated_sd_m >= 0)
     by_elevation = fixed.groupby(pd.cut(np.degrees(fixed.elevation_rad), [0, 25, 90]), observed=True).correlated_sd_m.median()
     assert by_elevation.iloc[0] > by_elevation.iloc[1]  # multipath grows towards the horizon
+
+
+def test_weighing_rows_by_their_whole_error_shrinks_the_positions_slow_error(realistic_preprocessed):
+    """Multipath, not the white noise, sets the position's slow error: weighing each row by σ²_w + σ²_c
+    (at κ, ``phase_weight_level``) lowers the filter's horizontal RMS against the white weighting."""
+    from phasefusion.eval.metrics import truth_at
+    from phasefusion.kalman_baseline.solve import filter_run
+    from phasefusion.problem import estimation_problem
+
+    run, pre, _, _ = realistic_preprocessed
+    noise = phase_noise(pre)
+    kappa = phase_weight_level(pre, *noise)
+    assert 0.0 < kappa < 1.0  # most rows carry multipath: the median row's whole error exceeds its white
+    problem = estimation_problem(run, pre)
+    rms = []
+    for level in (0.0, kappa):
+        model = run.model.replace(phase_sigma_m=noise[0], phase_sigma_elev_m=noise[1], phase_sigma_l2_ratio=noise[2],
+                                  phase_weight_level=level)
+        solution = filter_run(run, model, pre=pre, problem=problem).solution
+        truth = truth_at(run.truth, solution.gps_time_s.to_numpy())
+        rms.append(np.sqrt(np.mean((solution.e_m - truth.e_m) ** 2 + (solution.n_m - truth.n_m) ** 2)))
+    assert rms[1] < MAX_WHOLE_ERROR_RMS_RATIO * rms[0]
+
+
+def test_without_multipath_rows_keep_their_white_weights(paper_clean):
+    from phasefusion.gnss.preprocess import preprocess
+    from phasefusion.run import load_run
+
+    result, _, _ = paper_clean
+    pre = preprocess(load_run(result.run_toml))
+    assert phase_weight_level(pre, *phase_noise(pre)) == 0.0

@@ -15,7 +15,7 @@ from phasefusion import small_linalg
 from phasefusion.kalman_baseline.fast import _accel_update, _propagate, _sd_update, filter_parameters
 from phasefusion.kalman_baseline.fast_rts import _rts_step
 from phasefusion.kalman_baseline.filter import _update
-from phasefusion.measurements import (ACCEL_H, VU, accelerometer, accelerometer_r, phase_variance_scale,
+from phasefusion.measurements import (ACCEL_H, VU, accelerometer, accelerometer_r, phase_row_noise,
                                       single_difference)
 from phasefusion.model import N_STATES, StateModel
 from phasefusion.smoother import interval_kernels
@@ -73,7 +73,9 @@ def test_the_compiled_accelerometer_update_is_the_models(seed, coupled):
 
 
 @pytest.mark.parametrize("seed", SEEDS)
-def test_the_compiled_single_difference_update_is_the_models(seed):
+@pytest.mark.parametrize("level", [0.0, 0.43], ids=["white", "whole-error"])
+def test_the_compiled_single_difference_update_is_the_models(seed, level):
+    model = MODEL.replace(phase_weight_level=level)
     rng = np.random.default_rng(seed)
     x, P = _random_state(rng)
     x[:3] = rng.normal(scale=100.0, size=3)  # a baseline of a few hundred metres
@@ -84,11 +86,12 @@ def test_the_compiled_single_difference_update_is_the_models(seed):
     sat_rov = sat_ref + rng.normal(scale=50.0, size=(m, 3))
     freq = rng.integers(1, 3, size=m)
     z = np.linalg.norm(sat_rov - x[:3], axis=1) - np.linalg.norm(sat_ref, axis=1) + rng.normal(scale=0.01, size=m)
-    lin = single_difference(MODEL, x, sat_ref, sat_rov, freq=freq)
+    correlated = rng.uniform(0.0, 3e-5, size=m) * (rng.random(m) < 0.7)  # σ_c up to 5.5 mm, some rows none
+    lin = single_difference(model, x, sat_ref, sat_rov, freq=freq, correlated_m2=correlated)
     x_ref, P_ref, nis_ref, logdet_ref = _update(x, P, lin.H, z - lin.prediction, lin.R)
     x_k, P_k = x.copy(), P.copy()
-    nis, logdet = _sd_update(x_k, P_k, sat_ref, sat_rov, z, MODEL.phase_sigma_m**2, MODEL.phase_sigma_elev_m**2,
-                             phase_variance_scale(MODEL, freq).astype(float))
+    nis, logdet = _sd_update(x_k, P_k, sat_ref, sat_rov, z, model.phase_sigma_m**2, model.phase_sigma_elev_m**2,
+                             *phase_row_noise(model, freq, correlated))
     _close(x_k, x_ref)
     _close(P_k, P_ref)
     assert nis == pytest.approx(nis_ref, rel=RTOL_KERNEL)

@@ -126,6 +126,29 @@ def test_l2_phase_rows_take_the_ratio_squared_in_single_and_double_differences()
         StateModel(phase_sigma_l2_ratio=0.0)
 
 
+def test_a_rows_correlated_error_weighs_it_only_where_the_model_asks():
+    """With phase_weight_level κ > 0 a phase row's R is κ (ρ_f² W + σ²_c); at κ = 0 (the paper's
+    model) σ²_c changes nothing; code rows never take it."""
+    rng = np.random.default_rng(6)
+    x = state(rng)
+    sats = satellites_enu(rng, 5)
+    freq = np.array([1, 2, 1, 2, 2])
+    correlated = np.array([0.0, 1e-5, 4e-6, 0.0, 2.5e-5])
+    white = StateModel(phase_sigma_l2_ratio=2.0)
+    plain = meas.single_difference(white, x, sats, sats, freq=freq)
+    np.testing.assert_array_equal(meas.single_difference(white, x, sats, sats, freq=freq, correlated_m2=correlated).R,
+                                  plain.R)
+    kappa = 0.4
+    weighted = meas.single_difference(white.replace(phase_weight_level=kappa), x, sats, sats, freq=freq,
+                                      correlated_m2=correlated)
+    np.testing.assert_allclose(np.diag(weighted.R), kappa * (np.diag(plain.R) + correlated), rtol=1e-14)
+    code = meas.single_difference(white.replace(phase_weight_level=kappa), x, sats, sats, "code", freq, correlated)
+    np.testing.assert_array_equal(code.R, meas.single_difference(white, x, sats, sats, "code", freq).R)
+    dd = meas.double_difference(white.replace(phase_weight_level=kappa), x, sats, sats, freq=freq,
+                                correlated_m2=correlated)
+    np.testing.assert_allclose(dd.R, dd.D @ weighted.R @ dd.D.T, rtol=1e-15)
+
+
 def test_accelerometer_model_eq_15():
     rng = np.random.default_rng(11)
     x = state(rng)
