@@ -244,7 +244,8 @@ def _cmd_tune(args) -> int:
                 verdict = (f"alpha ratio {'raised' if check.raised else 'lowered'} {check.start_ratio:.3g} → "
                            f"{check.ratio:.3g} (q {check.q:.2f})")
             else:
-                verdict = f"kept (q within what {check.n_eff:.0f} independent samples tell)"
+                verdict = ("kept (the driving's alpha already)" if check.start_q > check.limit else
+                           f"kept (q within what {check.n_eff:.0f} independent samples tell)")
             print(f"           smoothed velocity {axes} at the standstills: mean v² / mean σ² = {check.start_q:.2f}; "
                   + verdict)
     if tuning.gnss_only:

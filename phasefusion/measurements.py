@@ -133,20 +133,20 @@ def phase_row_noise(model: StateModel, freq, correlated_m2=None) -> tuple[np.nda
     """(scale (m,), extra (m,) m²) of each single-difference phase row: R = scale · W + extra.
 
     W = σ²(el_ref) + σ²(el_rov) is the row's white L1 variance (``undifferenced_variance_m2``).
-    With ``model.phase_weight_level`` κ = 0 (the paper's model): scale = ρ_f², extra = 0. With κ > 0:
+    With ``model.phase_weight_level`` κ = 0 (the paper's model), or no σ²_c (a run without
+    correlated errors, whatever run the model was tuned on): scale = ρ_f², extra = 0. Else
     scale = κ ρ_f², extra = κ σ²_c, the row's whole error at the level κ (``StateModel``).
 
     Args:
         freq: (m,) each row's frequency (1 or 2), or None for L1.
-        correlated_m2: (m,) each row's σ²_c, m² (``GnssEpoch.correlated_m2``), or None: none found.
+        correlated_m2: (m,) each row's σ²_c, m² (``GnssEpoch.correlated_m2``), or None: the run has none.
     """
     m = np.size(freq) if freq is not None else np.size(correlated_m2) if correlated_m2 is not None else 0
     scale = np.ones(m) if freq is None else phase_variance_scale(model, freq).astype(float)
     kappa = model.phase_weight_level
-    if kappa <= 0.0:
+    if kappa <= 0.0 or correlated_m2 is None:
         return scale, np.zeros(scale.size)
-    extra = np.zeros(scale.size) if correlated_m2 is None else kappa * np.asarray(correlated_m2, float)
-    return kappa * scale, extra
+    return kappa * scale, kappa * np.asarray(correlated_m2, float)
 
 
 def _ranges(x, sat_ref_enu_m, sat_rov_enu_m):

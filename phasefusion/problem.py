@@ -35,6 +35,9 @@ MIN_SPEED_MPS = 1.0  # below it the course is undefined: at 2 cm/s of velocity n
 MAX_SPEED_MPS = 70.0  # bound of the vehicle's speed, for the prior before the first GNSS epoch
 ACCEL, GNSS = 0, 1  # the kinds of event
 COURSE_SMOOTHING_S = 0.5  # zero-phase, so no lag in turns
+# the next epoch's velocity stands for the first's within this of the prior's time: a car braking
+# or accelerating at 10 m/s² changes its velocity by 1.5 m/s, 1.5 init_sigma_vel_mps, in it
+NEXT_VELOCITY_S = 0.15
 
 
 @dataclass(frozen=True)
@@ -163,15 +166,24 @@ class EstimationProblem:
     def initial_state(self, model: StateModel, t_start: float) -> tuple[np.ndarray, np.ndarray]:
         """Prior (x0 (12,), P0 (12, 12)) at t_start: the first fixed epoch's baseline and velocity, the
         model's σ; where that epoch comes after t_start, the position σ grows by ``MAX_SPEED_MPS``
-        times the gap (nothing is known of the motion before it). Both estimators start from it."""
+        times the gap (nothing is known of the motion before it). The first epoch has no central
+        difference of its own: its velocity is the next epoch's where that follows within two
+        intervals and ``NEXT_VELOCITY_S`` of t_start, else unknown (σ ``MAX_SPEED_MPS``). Both
+        estimators start from it."""
         first = self.gnss[0]
         x0 = np.zeros(N_STATES)
         P0 = model.P0()
         x0[POS] = first.fixed_baseline_enu_m
         gap = max(first.t_rel_s - t_start, 0.0)
         P0[POS, POS] = (model.init_sigma_pos_m + MAX_SPEED_MPS * gap) ** 2 * np.eye(3)
-        if np.all(np.isfinite(first.velocity_enu_mps)):
-            x0[VEL] = first.velocity_enu_mps
+        velocity = first.velocity_enu_mps
+        if not np.all(np.isfinite(velocity)) and len(self.gnss) > 1:
+            second = self.gnss[1]
+            if (second.t_rel_s - first.t_rel_s <= 2.0 * self.gnss_interval_s
+                    and second.t_rel_s - t_start <= NEXT_VELOCITY_S):
+                velocity = second.velocity_enu_mps
+        if np.all(np.isfinite(velocity)):
+            x0[VEL] = velocity
         else:
             P0[VEL, VEL] = MAX_SPEED_MPS**2 * np.eye(3)
         return x0, P0
@@ -245,6 +257,8 @@ def estimation_problem(run: Run, pre: Preprocessed, min_speed_mps: float = MIN_S
     z = fixed.phase_m.to_numpy(float)
     freq = fixed.freq.to_numpy(np.int64)
     correlated = fixed.correlated_sd_m.to_numpy(float) ** 2 if "correlated_sd_m" in fixed else None
+    if correlated is not None and not np.any(correlated > 0.0):
+        correlated = None  # a run without correlated errors keeps the white R under any model's κ
     starts = np.flatnonzero(np.r_[True, np.diff(epoch) != 0])
     stops = np.r_[starts[1:], epoch.size]
     pairs = np.unique(np.column_stack([epoch, fixed.prn.to_numpy()]), axis=0)

@@ -28,6 +28,8 @@ RTOL_FAST_COV = 1e-5  # of σ_i σ_j: τ collapses from 22 m to mm at every GNSS
 # measured, the dense side's S spanning τ's 1e6 m² to the phase's 1e-6 m²
 ATOL_LIKELIHOOD = 1e-3
 ATOL_FAST_LIKELIHOOD = 1e-4  # compiled vs plain over 30 s (-2 log L ≈ -2.5e5): 3.1e-5 measured
+MAX_START_VELOCITY_ERROR_MPS = 0.3  # filter, first 0.5 s of a moving start (measured 0.11 m/s; with the
+# velocity unknown, σ 70 m/s, a WLTC start erred by 8.4 m/s)
 MIN_GAP_COVERAGE = 0.95  # k=2, e and n inside the outage (measured 1.000 / 1.000)
 MAX_GAP_RMS_M = 0.10  # horizontal, inside the outage (measured 0.065)
 COLUMNS = ["e_m", "n_m", "u_m", "ve_mps", "vn_mps", "vu_mps", "ae_mps2", "an_mps2", "au_mps2"]
@@ -364,3 +366,26 @@ def test_the_nis_summary_is_a_distribution_that_one_startup_epoch_cannot_move():
     assert _nis_figures(nis_summary(nis, dof))[0] == pytest.approx(median, abs=0.01)
     assert np.mean(nis / dof) > honest_median + 0.1  # what the mean printed would have said
     assert nis_summary(np.empty(0), np.empty(0)) == "no NIS (no GNSS update)"
+
+
+def test_a_moving_start_takes_the_next_epochs_velocity(short_drive):
+    """The first epoch has no central difference: the prior's velocity is the next epoch's where it
+    follows within two intervals, so a filter that starts moving does not begin metres per second off."""
+    import dataclasses
+
+    from phasefusion.problem import MAX_SPEED_MPS
+
+    run, _, inputs, folder = short_drive
+    window = inputs.window(22.0, 26.0)  # moving
+    first = dataclasses.replace(window.gnss[0], velocity_enu_mps=np.full(3, np.nan))
+    started = dataclasses.replace(window, gnss=(first,) + window.gnss[1:])
+    x0, P0 = started.initial_state(run.model, first.t_rel_s)
+    np.testing.assert_array_equal(x0[3:6], window.gnss[1].velocity_enu_mps)
+    np.testing.assert_allclose(np.diag(P0)[3:6], run.model.init_sigma_vel_mps**2)
+    result = forward_filter_fast(run.model, started)
+    early = result.t_rel_s < first.t_rel_s + 0.5
+    error = result.x[early, 3:5] - _truth_at(folder, inputs.t0_s, result.t_rel_s[early])[:, 3:5]
+    assert np.abs(error).max() < MAX_START_VELOCITY_ERROR_MPS
+    later = dataclasses.replace(window, gnss=(first,) + window.gnss[3:])  # the next epoch 3 intervals on
+    _, P0 = later.initial_state(run.model, first.t_rel_s)
+    np.testing.assert_allclose(np.diag(P0)[3:6], MAX_SPEED_MPS**2)

@@ -128,7 +128,7 @@ def test_l2_phase_rows_take_the_ratio_squared_in_single_and_double_differences()
 
 def test_a_rows_correlated_error_weighs_it_only_where_the_model_asks():
     """With phase_weight_level κ > 0 a phase row's R is κ (ρ_f² W + σ²_c); at κ = 0 (the paper's
-    model) σ²_c changes nothing; code rows never take it."""
+    model) σ²_c changes nothing, nor κ where the run has no σ²_c; code rows never take it."""
     rng = np.random.default_rng(6)
     x = state(rng)
     sats = satellites_enu(rng, 5)
@@ -142,6 +142,9 @@ def test_a_rows_correlated_error_weighs_it_only_where_the_model_asks():
     weighted = meas.single_difference(white.replace(phase_weight_level=kappa), x, sats, sats, freq=freq,
                                       correlated_m2=correlated)
     np.testing.assert_allclose(np.diag(weighted.R), kappa * (np.diag(plain.R) + correlated), rtol=1e-14)
+    # a run without correlated errors keeps its white R under a model tuned with κ elsewhere
+    np.testing.assert_array_equal(meas.single_difference(white.replace(phase_weight_level=kappa), x, sats, sats,
+                                                         freq=freq).R, plain.R)
     code = meas.single_difference(white.replace(phase_weight_level=kappa), x, sats, sats, "code", freq, correlated)
     np.testing.assert_array_equal(code.R, meas.single_difference(white, x, sats, sats, "code", freq).R)
     dd = meas.double_difference(white.replace(phase_weight_level=kappa), x, sats, sats, freq=freq,
