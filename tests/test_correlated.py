@@ -100,6 +100,11 @@ def test_without_multipath_rows_keep_their_white_weights(paper_clean):
     from phasefusion.gnss.preprocess import preprocess
     from phasefusion.run import load_run
 
+    from phasefusion.problem import estimation_problem
+
     result, _, _ = paper_clean
-    pre = preprocess(load_run(result.run_toml))
+    run = load_run(result.run_toml)
+    pre = preprocess(run)
     assert phase_weight_level(pre, *phase_noise(pre)) == 0.0
+    # nor does a κ tuned on another run reach it: its epochs carry no σ²_c (measurements.phase_row_noise)
+    assert all(epoch.correlated_m2 is None for epoch in estimation_problem(run, pre).gnss)
