@@ -138,11 +138,10 @@ def phase_row_noise(model: StateModel, freq, correlated_m2=None) -> tuple[np.nda
     scale = κ ρ_f², extra = κ σ²_c, the row's whole error at the level κ (``StateModel``).
 
     Args:
-        freq: (m,) each row's frequency (1 or 2), or None for L1.
+        freq: (m,) each row's frequency, 1 or 2.
         correlated_m2: (m,) each row's σ²_c, m² (``GnssEpoch.correlated_m2``), or None: the run has none.
     """
-    m = np.size(freq) if freq is not None else np.size(correlated_m2) if correlated_m2 is not None else 0
-    scale = np.ones(m) if freq is None else phase_variance_scale(model, freq).astype(float)
+    scale = phase_variance_scale(model, freq).astype(float)
     kappa = model.phase_weight_level
     if kappa <= 0.0 or correlated_m2 is None:
         return scale, np.zeros(scale.size)

@@ -34,7 +34,7 @@ from .likelihood import (Profile, alpha_horizontal_by_likelihood, alpha_up_by_li
                          driving_lf_sigma_by_likelihood, lf_sigma_by_likelihood, standstill_lf_ratio_by_likelihood,
                          standstill_ratio_by_likelihood, turning_lf_ratio_by_likelihood, with_cruising_lf_sigma,
                          with_driving_alpha_up, with_driving_lf_sigma)
-from .measurements import MIN_SIN_ELEVATION, rotate_accelerometer
+from .measurements import rotate_accelerometer, undifferenced_variance_m2
 from .model import StateModel
 from .problem import EstimationProblem, estimation_problem
 from .rules import gap_threshold_s, regular_stretches
@@ -292,8 +292,8 @@ def phase_weight_level(pre: Preprocessed, a: float, b: float, ratio: float) -> f
     correlated = rows.correlated_sd_m.to_numpy() ** 2
     if not np.any(correlated > 0.0):
         return 0.0
-    sin2 = np.maximum(np.sin(rows.elevation_rad.to_numpy()), MIN_SIN_ELEVATION) ** 2
-    white = 2.0 * (a**2 + b**2 / sin2) * np.where(rows.freq.to_numpy() == 2, ratio**2, 1.0)
+    noise = StateModel(phase_sigma_m=a, phase_sigma_elev_m=b, phase_sigma_l2_ratio=ratio)
+    white = 2.0 * undifferenced_variance_m2(noise, rows.elevation_rad.to_numpy(), freq=rows.freq.to_numpy())
     return float(1.0 / np.median(1.0 + correlated / np.maximum(white, 1e-12)))
 
 
